@@ -1,0 +1,26 @@
+"""jaxcal: differentiable camera calibration from images of spheres, in JAX."""
+
+from . import synth as synth
+from ._calibrate import Calibration as Calibration
+from ._calibrate import calibrate as calibrate
+from ._calibrate import calibrate_batch as calibrate_batch
+from ._calibrate import calibrate_rig as calibrate_rig
+from ._conic import conic_from_ellipse as conic_from_ellipse
+from ._conic import ellipse_from_conic as ellipse_from_conic
+from ._conic import fit_conic as fit_conic
+from ._conic import intersect_line_conic as intersect_line_conic
+from ._conic import is_ellipse as is_ellipse
+from ._conic import normalize_conic as normalize_conic
+from ._conic import polar as polar
+from ._conic import pole as pole
+from ._conic import sampson_distance as sampson_distance
+from ._distortion import distort as distort
+from ._distortion import project as project
+from ._pencil import generalized_eigenvalues as generalized_eigenvalues
+from ._pencil import vanishing_point as vanishing_point
+from ._sphere import centre_from_conic as centre_from_conic
+from ._sphere import cone_from_conic as cone_from_conic
+from ._sphere import sphere_conic as sphere_conic
+from ._status import Status as Status
+
+__version__ = "0.1.0"

@@ -1,0 +1,368 @@
+"""`calibrate` and `calibrate_batch`: sphere-image contours to intrinsics.
+
+The pipeline for one rig (DESIGN, "Pipeline"): fit a conic to every sphere image, express them
+in one normalised frame, take the vanishing line of every support plane from the pencils, stack
+ICP or OVP constraints, solve for ω, factor K, and recover the sphere centres. `calibrate_rig`
+is that pure function of one rig; `calibrate_batch` is its jitted `vmap`; `calibrate` validates
+one rig, runs it and raises on failure.
+"""
+
+import functools
+import warnings
+from collections.abc import Sequence
+
+import equinox as eqx
+import jax
+import jax.numpy as jnp
+import numpy as np
+from jaxtyping import Array, Bool, Float, Int
+
+from ._conic import fit_conic, hartley_transform, is_ellipse, normalize_conic, sampson_distance
+from ._linear import intrinsics_from_omega, linear_constraints, omega_basis, solve_omega
+from ._sphere import centre_from_conic, sphere_conic
+from ._status import SPHERE_FAULTS, Status
+
+MIN_POINTS = 5
+
+
+class Calibration(eqx.Module):
+    """Result of a calibration. With `calibrate_batch` every field has a leading rig axis `B`.
+
+    Pixels follow OpenCV (x right, y down, origin at the centre of the top-left pixel); camera
+    frames x right, y down, z forward.
+    """
+
+    K: Float[Array, "*B 3 3"]
+    """Intrinsics `[[fx, s, u0], [0, fy, v0], [0, 0, 1]]` in pixels."""
+    dist: Float[Array, "*B 2"]
+    """Radial distortion `(k1, k2)`, OpenCV's model; zeros unless estimated."""
+    centres: Float[Array, "*B V S 3"]
+    """Sphere centres in each view's camera frame, in the units of `radii` (radius units when
+    no radii were given); zeros for sphere images that were absent or left out."""
+    status: Int[Array, " *B"] | Status
+    """`Status` of the rig: a `Status` from `calibrate`, an int array from `calibrate_batch`."""
+    rms_px: Float[Array, " *B"]
+    """RMS distance in pixels of the used contour points to the sphere images predicted by K
+    and the centres (Sampson's first-order distance)."""
+    sphere_status: Int[Array, "*B V S"]
+    """`Status` of every sphere image: OK, ABSENT, or the fault that left it out."""
+    conics: Float[Array, "*B V S 3 3"]
+    """The conic fitted to each sphere image, normalised, in pixels."""
+
+
+def _rig_frame(points, use, principal_point):
+    """Similarity taking the rig's pixels to a well-conditioned frame (Hartley, all points).
+
+    With a known principal point the frame's origin is that point, so that its constraint is
+    ω₁₃ = ω₂₃ = 0 there.
+    """
+    flat = points.reshape(-1, 2)
+    weights = use.reshape(-1).astype(points.dtype)
+    h = hartley_transform(flat, weights)
+    if principal_point is None:
+        return h
+    scale = h[0, 0]
+    zero, one = jnp.zeros_like(scale), jnp.ones_like(scale)
+    return jnp.array(
+        [
+            [scale, zero, -scale * principal_point[0]],
+            [zero, scale, -scale * principal_point[1]],
+            [zero, zero, one],
+        ]
+    )
+
+
+def _similarity_inverse(h):
+    """Inverse of `[[s, 0, tx], [0, s, ty], [0, 0, 1]]`."""
+    inv_scale = 1 / h[0, 0]
+    zero, one = jnp.zeros_like(inv_scale), jnp.ones_like(inv_scale)
+    return jnp.array(
+        [
+            [inv_scale, zero, -h[0, 2] * inv_scale],
+            [zero, inv_scale, -h[1, 2] * inv_scale],
+            [zero, zero, one],
+        ]
+    )
+
+
+def _enforce_constraints(K, constraints, principal_point):
+    """Make constrained entries of K exact (the linear solve leaves them at rounding level)."""
+    if "zero_skew" in constraints or "unit_aspect" in constraints:
+        K = K.at[0, 1].set(0.0)
+    if "unit_aspect" in constraints:
+        f = (K[0, 0] + K[1, 1]) / 2
+        K = K.at[0, 0].set(f).at[1, 1].set(f)
+    if principal_point is not None:
+        K = K.at[0, 2].set(principal_point[0]).at[1, 2].set(principal_point[1])
+    return K
+
+
+def _sphere_status(points, mask):
+    """Per sphere image: which points are used, and its `Status` before fitting."""
+    finite = jnp.all(jnp.isfinite(points), axis=-1)
+    present = jnp.any(mask, axis=-1)
+    bad = jnp.any(mask & ~finite, axis=-1)
+    use = mask & finite
+    few = jnp.sum(use, axis=-1) < MIN_POINTS
+    status = jnp.where(few, Status.TOO_FEW_POINTS, Status.OK)
+    status = jnp.where(bad, Status.NON_FINITE_INPUT, status)
+    status = jnp.where(present, status, Status.ABSENT)
+    return use & (status == Status.OK)[..., None], status
+
+
+def calibrate_rig(
+    points: Float[Array, "V S N 2"],
+    mask: Bool[Array, "V S N"],
+    principal_point: Float[Array, "2"] | None = None,
+    radii: Float[Array, " S"] | None = None,
+    *,
+    method: str = "icp",
+    planes: str = "all",
+    constraints: tuple[str, ...] = (),
+) -> Calibration:
+    """Linear calibration of one rig as a pure, jittable, vmappable function. Never raises on data.
+
+    Arguments as for `calibrate`; `mask` is required. Returns a `Calibration` whose `status` is
+    an int array.
+    """
+    dtype = points.dtype
+    use, status = _sphere_status(points, mask)
+    pts = jnp.where(use[..., None], points, 0.0)
+    conics = jax.vmap(jax.vmap(fit_conic))(pts, use)
+    ellipse = jax.vmap(jax.vmap(is_ellipse))(conics)
+    status = jnp.where((status == Status.OK) & ~ellipse, Status.NOT_AN_ELLIPSE, status)
+    usable = status == Status.OK
+    use = use & usable[..., None]
+    placeholder = jnp.diag(jnp.array([-1.0, -1.0, 1.0], dtype)) / jnp.sqrt(3.0).astype(dtype)
+    conics = jnp.where(usable[..., None, None], conics, placeholder)
+
+    pp = None if principal_point is None else jnp.asarray(principal_point, dtype)
+    frame = _rig_frame(pts, use, pp)
+    frame_inv = _similarity_inverse(frame)
+    conics_n = jax.vmap(jax.vmap(normalize_conic))(frame_inv.T @ conics @ frame_inv)
+
+    basis = jnp.asarray(omega_basis(constraints, pp is not None), dtype)
+    rows, weights, n_planes = linear_constraints(conics_n, usable, method, planes)
+    omega, determined = solve_omega(rows, weights, basis)
+    K_n, definite = intrinsics_from_omega(omega)
+    K = frame_inv @ K_n
+    K = _enforce_constraints(K / K[2, 2], constraints, pp)
+
+    rig_status = jnp.array(Status.OK)
+    rig_status = jnp.where(~definite, Status.NOT_POSITIVE_DEFINITE, rig_status)
+    rig_status = jnp.where(~determined, Status.DEGENERATE_CONFIGURATION, rig_status)
+    rig_status = jnp.where(2 * n_planes < basis.shape[1] - 1, Status.TOO_FEW_SPHERES, rig_status)
+    for fault in reversed(SPHERE_FAULTS):
+        rig_status = jnp.where(jnp.any(status == fault), fault, rig_status)
+    calibrated = definite & determined
+
+    r = jnp.ones(points.shape[1], dtype) if radii is None else jnp.asarray(radii, dtype)
+    radius = jnp.broadcast_to(r, status.shape)
+    centres = jax.vmap(jax.vmap(centre_from_conic, in_axes=(0, None, 0)), in_axes=(0, None, 0))(
+        conics, K, radius
+    )
+    good = usable & calibrated & jnp.all(jnp.isfinite(centres), axis=-1)
+    centres = jnp.where(good[..., None], centres, 0.0)
+    predicted = jax.vmap(jax.vmap(sphere_conic, in_axes=(0, 0, None)), in_axes=(0, 0, None))(
+        jnp.where(good[..., None], centres, jnp.array([0.0, 0.0, 10.0], dtype)), radius, K
+    )
+    residual = jax.vmap(jax.vmap(sampson_distance))(predicted, pts)
+    weight = (use & good[..., None]).astype(dtype)
+    count = jnp.sum(weight)
+    rms = jnp.sqrt(jnp.sum(weight * residual**2) / jnp.maximum(count, 1.0))
+    rms = jnp.where(jnp.isfinite(rms) & (count > 0), rms, 0.0)
+    return Calibration(
+        K=K,
+        dist=jnp.zeros(2, dtype),
+        centres=centres,
+        status=rig_status,
+        rms_px=rms,
+        sphere_status=status,
+        conics=conics,
+    )
+
+
+_STATIC = ("method", "planes", "constraints")
+
+
+@functools.partial(jax.jit, static_argnames=_STATIC)
+def _calibrate_one(points, mask, principal_point, radii, method, planes, constraints):
+    return calibrate_rig(
+        points, mask, principal_point, radii, method=method, planes=planes, constraints=constraints
+    )
+
+
+@functools.partial(jax.jit, static_argnames=_STATIC + ("pp_axis", "radii_axis"))
+def _calibrate_many(
+    points, mask, principal_point, radii, method, planes, constraints, pp_axis, radii_axis
+):
+    rig = functools.partial(calibrate_rig, method=method, planes=planes, constraints=constraints)
+    return jax.vmap(rig, in_axes=(0, 0, pp_axis, radii_axis))(points, mask, principal_point, radii)
+
+
+def _check_options(method, planes, constraints, refine, distortion):
+    if method not in ("icp", "ovp"):
+        raise ValueError(f"method must be 'icp' or 'ovp', got {method!r}")
+    if planes not in ("all", "first"):
+        raise ValueError(f"planes must be 'all' or 'first', got {planes!r}")
+    if isinstance(constraints, str):
+        constraints = (constraints,)
+    constraints = tuple(sorted(set(constraints)))
+    omega_basis(constraints, False)  # validates the names
+    if refine or distortion:
+        raise NotImplementedError(
+            "refine=True and distortion=True need the Levenberg–Marquardt refinement, which is "
+            "not in this version of jaxcal yet; use the linear calibration (the defaults)"
+        )
+    return constraints
+
+
+def _as_points(points, mask, batch: bool):
+    """Validate shapes and dtypes; returns float arrays and a bool mask."""
+    arr = np.asarray(points) if not isinstance(points, jax.Array) else points
+    want = "(B, V, S, N, 2)" if batch else "(V, S, N, 2)"
+    ndim = 5 if batch else 4
+    if not (jnp.issubdtype(arr.dtype, jnp.floating) or jnp.issubdtype(arr.dtype, jnp.integer)):
+        raise ValueError(f"points must be a real array, got dtype {arr.dtype}")
+    if arr.ndim != ndim or arr.shape[-1] != 2:
+        hint = " (one view? use points[None])" if not batch and arr.ndim == 3 else ""
+        raise ValueError(f"points must have shape {want}, got {tuple(arr.shape)}{hint}")
+    if arr.dtype == np.float64 and not jax.config.jax_enable_x64:
+        warnings.warn(
+            "float64 points are computed in float32 because JAX's x64 mode is off; call "
+            "jax.config.update('jax_enable_x64', True) first for full precision",
+            stacklevel=3,
+        )
+    if not jnp.issubdtype(arr.dtype, jnp.floating):
+        arr = arr.astype(jnp.result_type(float))
+    arr = jnp.asarray(arr)
+    if mask is None:
+        m = jnp.ones(arr.shape[:-1], bool)
+    else:
+        m = jnp.asarray(mask)
+        if m.shape != arr.shape[:-1]:
+            raise ValueError(f"mask must have shape {tuple(arr.shape[:-1])}, got {tuple(m.shape)}")
+        if m.dtype != bool:
+            raise ValueError(f"mask must be boolean, got dtype {m.dtype}")
+    return arr, m
+
+
+def _raise_for_status(cal: Calibration, planes: str) -> None:
+    status = Status(int(cal.status))
+    if status == Status.OK:
+        return
+    sphere_status = np.asarray(cal.sphere_status)
+    if status in SPHERE_FAULTS:
+        view, sphere = (int(i) for i in np.argwhere(sphere_status == status)[0])
+        cause = {
+            Status.NON_FINITE_INPUT: "has NaN or inf among its valid points",
+            Status.TOO_FEW_POINTS: f"has fewer than {MIN_POINTS} valid points",
+            Status.NOT_AN_ELLIPSE: "does not determine an ellipse (collinear or repeated points)",
+        }[status]
+        raise ValueError(f"{status.name}: sphere image {sphere} of view {view} {cause}")
+    usable = int(np.sum(sphere_status == Status.OK))
+    message = {
+        Status.TOO_FEW_SPHERES: (
+            f"only {usable} usable sphere image(s); calibration needs at least 3 in all "
+            "(2 with zero skew and a known principal point)"
+            + (", and planes='first' needs 3 views of 3 spheres" if planes == "first" else "")
+        ),
+        Status.DEGENERATE_CONFIGURATION: (
+            "the sphere images do not determine ω (sphere centres collinear with the camera "
+            "centre, or the same support plane every time); move the spheres apart"
+        ),
+        Status.NOT_POSITIVE_DEFINITE: (
+            "the least-squares image of the absolute conic is not positive definite: the "
+            "contours are too noisy for this configuration; add sphere images or constraints"
+        ),
+    }.get(status, status.name)
+    raise ValueError(f"{status.name}: {message}")
+
+
+def calibrate(
+    points: Float[Array, "V S N 2"],
+    mask: Bool[Array, "V S N"] | None = None,
+    *,
+    method: str = "icp",
+    planes: str = "all",
+    refine: bool = False,
+    distortion: bool = False,
+    radii: Float[Array, " S"] | Sequence[float] | None = None,
+    constraints: Sequence[str] = (),
+    principal_point: tuple[float, float] | None = None,
+) -> Calibration:
+    """Calibrate one camera from the contours of sphere images.
+
+    All sphere images share the camera's intrinsics, so the views can be different camera poses
+    or frames of one static camera with balls moved between them.
+
+    **Arguments:**
+
+    - `points`: `(V, S, N, 2)` pixel coordinates of `N` contour samples of `S` sphere images in
+      each of `V` views. Pad ragged contours and mark the padding in `mask`.
+    - `mask`: `(V, S, N)` bool, True for valid points; a sphere image whose mask is all False is
+      absent. None: every point valid.
+    - `method`: `"icp"` (imaged circular points) or `"ovp"` (orthogonal vanishing points).
+    - `planes`: `"all"` (every sphere image's support plane and all pairs, the default) or
+      `"first"` (the paper's algorithm: sphere 1 of each view and the pairs (1, 2), (1, 3)).
+    - `refine`, `distortion`: Levenberg–Marquardt refinement and radial distortion; not yet
+      available (raise `NotImplementedError`).
+    - `radii`: `(S,)` sphere radii, for `centres` in their units; None: radius units.
+    - `constraints`: any of `"zero_skew"`, `"unit_aspect"` (which implies zero skew).
+    - `principal_point`: `(u0, v0)` in pixels when known.
+
+    **Returns:**
+
+    A `Calibration` with `status == Status.OK`.
+
+    **Raises:**
+
+    `ValueError` naming the cause (and the view and sphere image) for malformed input and for
+    every failure status.
+    """
+    constraints = _check_options(method, planes, constraints, refine, distortion)
+    pts, m = _as_points(points, mask, batch=False)
+    dtype = pts.dtype
+    pp = None if principal_point is None else jnp.asarray(principal_point, dtype).reshape(2)
+    r = None
+    if radii is not None:
+        r = jnp.asarray(radii, dtype).reshape(-1)
+        if r.shape != (pts.shape[1],):
+            raise ValueError(f"radii must have shape ({pts.shape[1]},), got {r.shape}")
+        if not bool(jnp.all(r > 0)):
+            raise ValueError("radii must be positive")
+    cal = _calibrate_one(pts, m, pp, r, method, planes, constraints)
+    _raise_for_status(cal, planes)
+    return eqx.tree_at(lambda c: c.status, cal, Status(int(cal.status)))
+
+
+def calibrate_batch(
+    points: Float[Array, "B V S N 2"],
+    mask: Bool[Array, "B V S N"] | None = None,
+    *,
+    method: str = "icp",
+    planes: str = "all",
+    refine: bool = False,
+    distortion: bool = False,
+    radii: Float[Array, "*B S"] | None = None,
+    constraints: Sequence[str] = (),
+    principal_point: Float[Array, "*B 2"] | None = None,
+) -> Calibration:
+    """Calibrate `B` rigs at once: `calibrate` mapped over a leading rig axis, jitted.
+
+    Never raises for a bad rig: each rig's outcome is in `status` (an int array, `Status`
+    values) with finite outputs, and a bad rig does not change the results of the others.
+    `radii` and `principal_point` are shared by all rigs, or given per rig with a leading `B`.
+    """
+    constraints = _check_options(method, planes, constraints, refine, distortion)
+    pts, m = _as_points(points, mask, batch=True)
+    dtype = pts.dtype
+    pp, pp_axis = None, None
+    if principal_point is not None:
+        pp = jnp.asarray(principal_point, dtype)
+        pp_axis = 0 if pp.ndim == 2 else None
+    r, r_axis = None, None
+    if radii is not None:
+        r = jnp.asarray(radii, dtype)
+        r_axis = 0 if r.ndim == 2 else None
+    return _calibrate_many(pts, m, pp, r, method, planes, constraints, pp_axis, r_axis)

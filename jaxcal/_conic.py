@@ -1,0 +1,245 @@
+"""Conic algebra: ellipse parameters, normalisation, pole and polar, line intersection, fitting.
+
+A conic is a symmetric 3 × 3 matrix `C` with `mᵀ C m = 0` for the homogeneous pixel
+`m = (x, y, 1)`. Pixels follow OpenCV: x to the right, y down, origin at the centre of the
+top-left pixel. Normalised conics have Frobenius norm 1 and are positive inside the ellipse.
+Every function takes one conic (or one point set); `jax.vmap` batches them.
+"""
+
+import jax.numpy as jnp
+from jaxtyping import Array, Bool, Float
+
+from ._cubic import adjugate3, cubic_real_roots, null_vector3, pencil_cubic
+from ._safe import safe_div, safe_sqrt
+
+# The ellipse constraint 4ac − b² of Fitzgibbon's direct fit, as a quadratic form on (a, b, c).
+_FITZGIBBON = jnp.array([[0.0, 0.0, 2.0], [0.0, -1.0, 0.0], [2.0, 0.0, 0.0]])
+
+
+def normalize_conic(conic: Float[Array, "3 3"]) -> Float[Array, "3 3"]:
+    """Scale a conic to Frobenius norm 1 and sign it positive inside (its 2 × 2 part negative)."""
+    sign = jnp.where(conic[0, 0] + conic[1, 1] > 0, -1.0, 1.0).astype(conic.dtype)
+    return sign * conic / jnp.sqrt(jnp.sum(conic**2))
+
+
+def conic_from_coefficients(coeffs: Float[Array, "6"]) -> Float[Array, "3 3"]:
+    """`(a, b, c, d, e, f)` of `a x² + b xy + c y² + d x + e y + f = 0` as a symmetric matrix."""
+    a, b, c, d, e, f = (coeffs[i] for i in range(6))
+    return jnp.array([[a, b / 2, d / 2], [b / 2, c, e / 2], [d / 2, e / 2, f]])
+
+
+def conic_from_ellipse(ellipse: Float[Array, "5"]) -> Float[Array, "3 3"]:
+    """Normalised conic of the ellipse `(cx, cy, a, b, θ)`.
+
+    `(cx, cy)` is the centre in pixels, `a` and `b` the semi-axes in pixels, `θ` the angle in
+    radians from the x axis to the axis of length `a` (towards +y, i.e. clockwise on screen).
+    """
+    cx, cy, a, b, theta = (ellipse[i] for i in range(5))
+    c, s = jnp.cos(theta), jnp.sin(theta)
+    rot = jnp.array([[c, -s], [s, c]])
+    inner = rot @ jnp.diag(jnp.array([1 / a**2, 1 / b**2])) @ rot.T
+    centre = jnp.array([cx, cy])
+    off = -inner @ centre
+    conic = jnp.block(
+        [[inner, off[:, None]], [off[None, :], (centre @ inner @ centre - 1)[None, None]]]
+    )
+    return normalize_conic(conic)
+
+
+def conic_centre(conic: Float[Array, "3 3"]) -> Float[Array, "2"]:
+    """Centre of a central conic in pixels, `−A⁻¹ b` (the pole of the line at infinity)."""
+    pole = adjugate3(conic)[:, 2]
+    return pole[:2] / pole[2]
+
+
+def ellipse_from_conic(conic: Float[Array, "3 3"]) -> Float[Array, "5"]:
+    """Ellipse parameters `(cx, cy, a, b, θ)` of a conic, `a ≥ b`, `θ ∈ (−π/2, π/2]`.
+
+    Inverse of `conic_from_ellipse`. For a circle θ is 0 (with a zero gradient). A conic that is
+    not a real ellipse gives NaN-free but meaningless numbers; check `is_ellipse` first.
+    """
+    conic = normalize_conic(conic)
+    centre = conic_centre(conic)
+    m = jnp.append(centre, 1.0)
+    value = m @ conic @ m  # > 0 inside a real ellipse with the positive-inside sign
+    qa, qb, qc = -conic[0, 0], -2 * conic[0, 1], -conic[1, 1]  # positive definite part
+    mean = (qa + qc) / 2
+    half_gap = safe_sqrt(((qa - qc) / 2) ** 2 + (qb / 2) ** 2)
+    mu_big, mu_small = mean + half_gap, mean - half_gap
+    major = safe_sqrt(safe_div(value, mu_small))
+    minor = safe_sqrt(safe_div(value, mu_big))
+    round_ = half_gap <= 0
+    # atan2 has no gradient at (0, 0): the double-where keeps circles finite.
+    y = jnp.where(round_, 0.0, qb)
+    x = jnp.where(round_, 1.0, qa - qc)
+    theta = jnp.where(round_, 0.0, 0.5 * jnp.arctan2(y, x) + jnp.pi / 2)
+    theta = jnp.where(theta > jnp.pi / 2, theta - jnp.pi, theta)
+    return jnp.stack([centre[0], centre[1], major, minor, theta])
+
+
+def is_ellipse(conic: Float[Array, "3 3"]) -> Bool[Array, ""]:
+    """Whether a conic is a real, non-degenerate ellipse."""
+    conic = normalize_conic(conic)
+    definite = conic[0, 0] * conic[1, 1] - conic[0, 1] ** 2 > 0
+    centre = adjugate3(conic)[:, 2]
+    value = centre @ conic @ centre
+    return definite & (value > 0) & jnp.all(jnp.isfinite(conic))
+
+
+def polar(conic: Float[Array, "3 3"], point: Float[Array, "3"]) -> Float[Array, "3"]:
+    """Polar line `C m` of the homogeneous point `m`."""
+    return conic @ point
+
+
+def pole(conic: Float[Array, "3 3"], line: Float[Array, "3"]) -> Float[Array, "3"]:
+    """Pole `C⁻¹ l` of the line `l`, homogeneous (computed as `adj(C) l`, finite for any C)."""
+    return adjugate3(conic) @ line
+
+
+def line_basis(line: Float[Array, "3"]) -> tuple[Float[Array, "3"], Float[Array, "3"]]:
+    """Two orthonormal homogeneous points `u, w` spanning the line `l` (`lᵀu = lᵀw = 0`).
+
+    Stable for any line, the line at infinity included: `u = l × e_k` with `e_k` the axis of
+    `l`'s smallest component.
+    """
+    k = jnp.argmin(jnp.abs(line))
+    axis = jnp.zeros_like(line).at[k].set(1.0)
+    u = jnp.cross(line, axis)
+    u = u / jnp.sqrt(jnp.sum(u**2))
+    w = jnp.cross(line, u)
+    w = w / jnp.sqrt(jnp.sum(w**2))
+    return u, w
+
+
+def intersect_line_conic(
+    line: Float[Array, "3"], conic: Float[Array, "3 3"]
+) -> tuple[Float[Array, "2 3"], Float[Array, "2 3"], Bool[Array, ""]]:
+    """The two intersection points of a line and a conic, as homogeneous complex points.
+
+    **Arguments:**
+
+    - `line`: `(3,)` homogeneous line.
+    - `conic`: `(3, 3)` symmetric conic.
+
+    **Returns:**
+
+    `(real, imag, is_real)`: the points are `real[i] + 1j * imag[i]`, `i = 0, 1`. Where the line
+    misses the conic the points are complex conjugates (`imag[1] = −imag[0]`) and `is_real` is
+    False; otherwise `imag` is zero. Homogeneous scale is arbitrary.
+    """
+    u, w = line_basis(line)
+    b11, b12, b22 = u @ conic @ u, u @ conic @ w, w @ conic @ w
+    # Points s u + t w with [s t] B [s t]ᵀ = 0: (s, t) = (b22, −b12 ± sqrt(b12² − b11 b22)).
+    disc = b12**2 - b11 * b22
+    root = safe_sqrt(jnp.abs(disc))
+    is_real = disc >= 0
+    base = b22 * u - b12 * w
+    real = jnp.where(is_real, jnp.stack([base + root * w, base - root * w]), jnp.stack([base, base]))
+    imag = jnp.where(is_real, 0.0, jnp.stack([root * w, -root * w]))
+    return real, imag, is_real
+
+
+def sampson_distance(
+    conic: Float[Array, "3 3"], points: Float[Array, "N 2"]
+) -> Float[Array, " N"]:
+    """First-order geometric distance in pixels of each point to a conic, signed (+ inside)."""
+    m = jnp.concatenate([points, jnp.ones_like(points[:, :1])], axis=-1)
+    cm = m @ conic
+    value = jnp.sum(cm * m, axis=-1)
+    grad_norm = 2 * safe_sqrt(cm[:, 0] ** 2 + cm[:, 1] ** 2)
+    return safe_div(value, grad_norm)
+
+
+def hartley_transform(
+    points: Float[Array, "N 2"], weights: Float[Array, " N"]
+) -> Float[Array, "3 3"]:
+    """Similarity `H` taking the weighted centroid to 0 and the mean distance to √2."""
+    total = jnp.maximum(jnp.sum(weights), 1.0)
+    centroid = jnp.sum(weights[:, None] * points, axis=0) / total
+    dist = safe_sqrt(jnp.sum((points - centroid) ** 2, axis=-1))
+    mean_dist = jnp.sum(weights * dist) / total
+    scale = jnp.sqrt(2.0) / jnp.where(mean_dist > 0, mean_dist, 1.0)
+    zero = jnp.zeros_like(scale)
+    return jnp.array(
+        [
+            [scale, zero, -scale * centroid[0]],
+            [zero, scale, -scale * centroid[1]],
+            [zero, zero, jnp.ones_like(scale)],
+        ]
+    )
+
+
+def _scatter_blocks(x, y, w):
+    """Blocks of the scatter matrix of `[x², xy, y², x, y, 1]` from the 15 monomial moments."""
+    x2, y2, xy = x * x, y * y, x * y
+    mom = {}
+    for name, v in {
+        "00": w,
+        "10": w * x,
+        "01": w * y,
+        "20": w * x2,
+        "11": w * xy,
+        "02": w * y2,
+    }.items():
+        mom[name] = jnp.sum(v)
+    for name, v in {
+        "30": x2 * x,
+        "21": x2 * y,
+        "12": x * y2,
+        "03": y2 * y,
+        "40": x2 * x2,
+        "31": x2 * xy,
+        "22": x2 * y2,
+        "13": xy * y2,
+        "04": y2 * y2,
+    }.items():
+        mom[name] = jnp.sum(w * v)
+    g = lambda *names: jnp.array([[mom[n] for n in row] for row in names])  # noqa: E731
+    s1 = g(("40", "31", "22"), ("31", "22", "13"), ("22", "13", "04"))
+    s2 = g(("30", "21", "20"), ("21", "12", "11"), ("12", "03", "02"))
+    s3 = g(("20", "11", "10"), ("11", "02", "01"), ("10", "01", "00"))
+    return s1, s2, s3
+
+
+def fit_conic(
+    points: Float[Array, "N 2"], mask: Bool[Array, " N"] | None = None
+) -> Float[Array, "3 3"]:
+    """Direct least-squares ellipse fit (Fitzgibbon et al. 1999, Halír and Flusser 1998).
+
+    Minimises the algebraic error `Σ (mᵀ C m)²` subject to `4ac − b² = 1` after Hartley
+    normalisation of the points, which makes it invariant to similarity transforms of the image
+    and agree with `cv2.fitEllipseDirect`. The 3 × 3 generalised eigenproblem is solved by its
+    characteristic cubic in closed form, so the fit is exact on noise-free points, where the
+    scatter matrix is singular.
+
+    **Arguments:**
+
+    - `points`: `(N, 2)` pixel coordinates, `N ≥ 5` valid.
+    - `mask`: `(N,)` bool, False for points to ignore (ragged point counts), or None.
+
+    **Returns:**
+
+    The normalised `(3, 3)` conic, in pixels.
+    """
+    weights = (
+        jnp.ones(points.shape[:1], points.dtype) if mask is None else mask.astype(points.dtype)
+    )
+    h = hartley_transform(points, weights)
+    x = h[0, 0] * points[:, 0] + h[0, 2]
+    y = h[1, 1] * points[:, 1] + h[1, 2]
+    x = jnp.where(weights > 0, x, 0.0)
+    y = jnp.where(weights > 0, y, 0.0)
+    s1, s2, s3 = _scatter_blocks(x, y, weights)
+    adj_s3 = adjugate3(s3)
+    det_s3 = jnp.sum(s3[0] * adj_s3[:, 0])
+    # Linear part as a function of the quadratic part: a2 = T a1, T = −S3⁻¹ S2ᵀ.
+    t = -safe_div(adj_s3 @ s2.T, det_s3)
+    reduced = s1 + s2 @ t
+    reduced = (reduced + reduced.T) / 2
+    constraint = _FITZGIBBON.astype(points.dtype)
+    roots, _ = cubic_real_roots(pencil_cubic(reduced, constraint))
+    # One positive generalised eigenvalue (zero for exact points), the ellipse; two negative.
+    lam = jnp.max(roots)
+    a1 = null_vector3(reduced - lam * constraint)
+    coeffs = jnp.concatenate([a1, t @ a1])
+    return normalize_conic(h.T @ conic_from_coefficients(coeffs) @ h)

@@ -1,0 +1,112 @@
+"""Real roots of cubics and null vectors of 3 × 3 matrices in closed form.
+
+The pencil of two conics and the direct ellipse fit both reduce to a 3 × 3 generalised eigenproblem.
+Solving it through the characteristic cubic keeps every step elementwise (fast under `vmap` on CPU,
+portable to any device) and differentiable; `jnp.linalg.eig` has neither property.
+"""
+
+import jax.numpy as jnp
+from jaxtyping import Array, Bool, Float
+
+from ._safe import safe_sqrt
+
+
+def det3(m: Float[Array, "*batch 3 3"]) -> Float[Array, " *batch"]:
+    """Determinant of 3 × 3 matrices by the rule of Sarrus."""
+    return (
+        m[..., 0, 0] * (m[..., 1, 1] * m[..., 2, 2] - m[..., 1, 2] * m[..., 2, 1])
+        - m[..., 0, 1] * (m[..., 1, 0] * m[..., 2, 2] - m[..., 1, 2] * m[..., 2, 0])
+        + m[..., 0, 2] * (m[..., 1, 0] * m[..., 2, 1] - m[..., 1, 1] * m[..., 2, 0])
+    )
+
+
+def adjugate3(m: Float[Array, "*batch 3 3"]) -> Float[Array, "*batch 3 3"]:
+    """Adjugate (transposed cofactor matrix) of 3 × 3 matrices: `adj(m) @ m = det(m) I`."""
+    r0, r1, r2 = m[..., 0, :], m[..., 1, :], m[..., 2, :]
+    cof = jnp.stack([jnp.cross(r1, r2), jnp.cross(r2, r0), jnp.cross(r0, r1)], axis=-2)
+    return jnp.swapaxes(cof, -1, -2)
+
+
+def null_vector3(m: Float[Array, "*batch 3 3"]) -> Float[Array, "*batch 3"]:
+    """Unit null vector of a rank-2 3 × 3 matrix.
+
+    The largest of the three cross products of pairs of rows (the largest column of the
+    adjugate): for a matrix whose smallest singular value is small but not zero this is the
+    right singular vector of that value to first order.
+    """
+    r0, r1, r2 = m[..., 0, :], m[..., 1, :], m[..., 2, :]
+    cands = jnp.stack([jnp.cross(r1, r2), jnp.cross(r2, r0), jnp.cross(r0, r1)], axis=-2)
+    norms2 = jnp.sum(cands**2, axis=-1)
+    best = jnp.argmax(norms2, axis=-1)
+    v = jnp.take_along_axis(cands, best[..., None, None], axis=-2)[..., 0, :]
+    n2 = jnp.take_along_axis(norms2, best[..., None], axis=-1)[..., 0]
+    return v / safe_sqrt(n2)[..., None]
+
+
+def pencil_cubic(a: Float[Array, "*batch 3 3"], b: Float[Array, "*batch 3 3"]) -> Float[Array, "*batch 4"]:
+    """Coefficients `(c0, c1, c2, c3)` of `det(a − λ b) = c0 + c1 λ + c2 λ² + c3 λ³`, exactly.
+
+    From `det(a + t b) = det a + t tr(adj(a) b) + t² tr(a adj(b)) + t³ det b`.
+    """
+    tr_ab = jnp.sum(jnp.swapaxes(adjugate3(a), -1, -2) * b, axis=(-1, -2))
+    tr_ba = jnp.sum(a * jnp.swapaxes(adjugate3(b), -1, -2), axis=(-1, -2))
+    return jnp.stack([det3(a), -tr_ab, tr_ba, -det3(b)], axis=-1)
+
+
+def cubic_real_roots(
+    coeffs: Float[Array, "*batch 4"],
+) -> tuple[Float[Array, "*batch 3"], Bool[Array, " *batch"]]:
+    """Roots of `c0 + c1 x + c2 x² + c3 x³ = 0` (`c3 ≠ 0`), with real arithmetic.
+
+    **Arguments:**
+
+    - `coeffs`: `(c0, c1, c2, c3)`, lowest degree first.
+
+    **Returns:**
+
+    A pair `(roots, three_real)`. Where the cubic has three real roots (non-negative
+    discriminant) they are returned in ascending order and `three_real` is True. Otherwise the
+    single real root is returned three times and `three_real` is False. Each root is polished by
+    two Newton steps on the original cubic. Finite, with finite gradients, for every input with
+    `c3 ≠ 0`.
+    """
+    c0, c1, c2, c3 = (coeffs[..., i] for i in range(4))
+    a, b, c = c2 / c3, c1 / c3, c0 / c3
+    # Depressed cubic t³ + p t + q = 0 with x = t − a/3.
+    p = b - a * a / 3
+    q = 2 * a**3 / 27 - a * b / 3 + c
+    half_disc = (q / 2) ** 2 + (p / 3) ** 3  # < 0: three real roots, > 0: one
+    three_real = half_disc <= 0
+
+    # Trigonometric form (p < 0 whenever half_disc <= 0).
+    m = 2 * safe_sqrt(-p / 3)
+    m_safe = jnp.where(m > 0, m, 1.0)
+    # cos(3θ) = (3q / 2p) √(−3/p) = −4q / m³
+    cos_arg = jnp.clip(jnp.where(m > 0, -4 * q / m_safe**3, 0.0), -1.0, 1.0)
+    # arccos has infinite slope at ±1; keep the argument a hair inside for the gradient.
+    theta = jnp.arccos(cos_arg * (1 - jnp.finfo(cos_arg.dtype).eps)) / 3
+    k = jnp.arange(3, dtype=coeffs.dtype)
+    trig = m[..., None] * jnp.cos(theta[..., None] - 2 * jnp.pi * k / 3)
+    trig = jnp.sort(trig, axis=-1)
+
+    # Cardano's form for the single real root, without cancellation.
+    s = safe_sqrt(jnp.where(three_real, 1.0, half_disc))
+    w = -q / 2 - jnp.where(q >= 0, s, -s)
+    u = jnp.cbrt(w)
+    u_safe = jnp.where(u == 0, 1.0, u)
+    cardano = jnp.where(u == 0, 0.0, u_safe - p / (3 * u_safe))
+
+    t = jnp.where(three_real[..., None], trig, cardano[..., None])
+    x = t - a[..., None] / 3
+    for _ in range(2):
+        f = ((c3[..., None] * x + c2[..., None]) * x + c1[..., None]) * x + c0[..., None]
+        df = (3 * c3[..., None] * x + 2 * c2[..., None]) * x + c1[..., None]
+        df_safe = jnp.where(df == 0, 1.0, df)
+        step = jnp.where(df == 0, 0.0, f / df_safe)
+        # A Newton step from a double root can jump to the other branch: accept only if it helps.
+        x_new = x - step
+        f_new = ((c3[..., None] * x_new + c2[..., None]) * x_new + c1[..., None]) * x_new + c0[
+            ..., None
+        ]
+        x = jnp.where(jnp.abs(f_new) < jnp.abs(f), x_new, x)
+    return x, three_real

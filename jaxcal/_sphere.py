@@ -1,0 +1,100 @@
+"""The sphere imaging model: sphere → tangent cone → image conic, and back.
+
+Frames: the camera frame has its origin at the camera centre, x right, y down, z forward (OpenCV).
+A sphere of centre `X` and radius `r` is written in radius units, `q = X / r`. Its tangent cone
+from the camera centre is `dᵀ Q d = 0` with `Q = q qᵀ − (qᵀq − 1) I` (positive inside), its
+image conic `C ∝ K⁻ᵀ Q K⁻¹`, and its half-angle `α` has `sin α = 1 / |q|` (derived in DESIGN).
+"""
+
+import jax.numpy as jnp
+from jaxtyping import Array, Float
+
+from ._conic import normalize_conic
+from ._cubic import adjugate3
+
+
+def inverse_intrinsics(K: Float[Array, "3 3"]) -> Float[Array, "3 3"]:
+    """Inverse of an upper-triangular `K = [[fx, s, u0], [0, fy, v0], [0, 0, 1]]`, closed form."""
+    fx, s, u0, fy, v0 = K[0, 0], K[0, 1], K[0, 2], K[1, 1], K[1, 2]
+    zero, one = jnp.zeros_like(fx), jnp.ones_like(fx)
+    return jnp.array(
+        [
+            [1 / fx, -s / (fx * fy), (s * v0 - u0 * fy) / (fx * fy)],
+            [zero, 1 / fy, -v0 / fy],
+            [zero, zero, one],
+        ]
+    )
+
+
+def cone_matrix(q: Float[Array, "3"]) -> Float[Array, "3 3"]:
+    """Tangent cone `Q = q qᵀ − (qᵀq − 1) I` of the unit sphere centred at `q` (camera frame)."""
+    return jnp.outer(q, q) - (q @ q - 1) * jnp.eye(3, dtype=q.dtype)
+
+
+def sphere_conic(
+    centre: Float[Array, "3"], radius: Float[Array, ""] | float, K: Float[Array, "3 3"]
+) -> Float[Array, "3 3"]:
+    """Normalised image conic of a sphere (centre in the camera frame, same units as `radius`)."""
+    k_inv = inverse_intrinsics(K)
+    return normalize_conic(k_inv.T @ cone_matrix(centre / radius) @ k_inv)
+
+
+def cone_from_conic(
+    conic: Float[Array, "3 3"], K: Float[Array, "3 3"]
+) -> tuple[Float[Array, "3"], Float[Array, ""]]:
+    """Axis and half-angle of the right circular cone whose image through `K` is `conic`.
+
+    `Q̂ = Kᵀ C K` has one eigenvalue of one sign (its eigenvector is the axis) and two of the
+    other (equal without noise); `tan² α = −λ₁ / mean(λ₂, λ₃)`.
+
+    **Returns:**
+
+    `(axis, alpha)`: the unit axis in the camera frame (z > 0) and the half-angle in radians.
+    """
+    cone = K.T @ conic @ K
+    cone = cone / jnp.sqrt(jnp.sum(cone**2))
+    # With det > 0 the single eigenvalue is the positive (largest) one.
+    sign = jnp.where(jnp.sum(cone * adjugate3(cone).T) > 0, 1.0, -1.0).astype(conic.dtype)
+    evals, evecs = jnp.linalg.eigh(sign * cone)
+    axis = evecs[:, 2]
+    axis = jnp.where(axis[2] < 0, -axis, axis)
+    tan2 = -evals[2] / ((evals[0] + evals[1]) / 2)
+    alpha = jnp.arctan(jnp.sqrt(jnp.maximum(tan2, 0.0)))
+    return axis, alpha
+
+
+def centre_from_conic(
+    conic: Float[Array, "3 3"], K: Float[Array, "3 3"], radius: Float[Array, ""] | float = 1.0
+) -> Float[Array, "3"]:
+    """Sphere centre in the camera frame from its image conic: `X = (r / sin α) · axis`.
+
+    Not the paper's Eq. (40), which takes the distance to the tangent circle for the distance to
+    the centre (DESIGN, "Sphere centres").
+    """
+    axis, alpha = cone_from_conic(conic, K)
+    return radius / jnp.sin(alpha) * axis
+
+
+def contour_points(
+    centre: Float[Array, "3"],
+    radius: Float[Array, ""] | float,
+    angles: Float[Array, " N"],
+) -> Float[Array, "N 3"]:
+    """Points of the occluding contour of a sphere, in the camera frame.
+
+    The contour is the circle where the tangent cone touches the sphere: in the plane normal to
+    `X` at distance `(|X|² − r²) / |X|` from the camera centre, of radius `r √(|X|² − r²) / |X|`.
+    `angles` (radians) place the points around it, starting from the direction of the camera's
+    x axis projected onto that plane.
+    """
+    dist = jnp.sqrt(centre @ centre)
+    axis = centre / dist
+    tangent_len2 = dist**2 - radius**2
+    circle_centre = axis * tangent_len2 / dist
+    circle_radius = radius * jnp.sqrt(tangent_len2) / dist
+    e1 = jnp.array([1.0, 0.0, 0.0], dtype=centre.dtype) - axis[0] * axis
+    e1 = e1 / jnp.sqrt(e1 @ e1)
+    e2 = jnp.cross(axis, e1)
+    return circle_centre + circle_radius * (
+        jnp.cos(angles)[:, None] * e1 + jnp.sin(angles)[:, None] * e2
+    )

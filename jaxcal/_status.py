@@ -1,0 +1,42 @@
+"""The one status enum of jaxcal: per rig (`Calibration.status`) and per sphere image."""
+
+import enum
+
+
+class Status(enum.IntEnum):
+    """Outcome of a calibration, or of one sphere image within it. 0 is success.
+
+    The batched API never raises: it reports these per rig (and per sphere image in
+    `Calibration.sphere_status`) with finite outputs. The eager API raises `ValueError` for the
+    failures instead, naming the cause and the offending view and sphere image.
+    """
+
+    OK = 0
+    """Calibrated from every sphere image given."""
+    ABSENT = 1
+    """(Sphere images only.) No valid point: the mask is all False. Not a fault."""
+    NON_FINITE_INPUT = 2
+    """A valid point is NaN or inf; that sphere image was left out."""
+    TOO_FEW_POINTS = 3
+    """A present sphere image has fewer than 5 valid points; it was left out."""
+    NOT_AN_ELLIPSE = 4
+    """A sphere image's points do not determine a real ellipse (collinear or repeated points);
+    it was left out."""
+    TOO_FEW_SPHERES = 5
+    """Too few usable support planes for the unknowns of ω: each gives two constraints, and a
+    plane needs two other sphere images; 3 sphere images are needed (5 unknowns), 2 with
+    constraints that leave 3 unknowns or fewer."""
+    DEGENERATE_CONFIGURATION = 6
+    """The constraints do not determine ω: e.g. sphere centres collinear with the camera centre,
+    or every support plane the same."""
+    NOT_POSITIVE_DEFINITE = 7
+    """The least-squares ω is not positive definite (too much noise for the configuration);
+    K is the identity."""
+    UNDETERMINED = 8
+    """(Refinement.) A focal length's relative standard deviation exceeds 5 %: the values are
+    returned but the data do not determine them."""
+    NOT_CONVERGED = 9
+    """(Refinement.) The optimiser stopped at its step limit."""
+
+
+SPHERE_FAULTS = (Status.NON_FINITE_INPUT, Status.TOO_FEW_POINTS, Status.NOT_AN_ELLIPSE)
