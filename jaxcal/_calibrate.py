@@ -17,7 +17,16 @@ import jax.numpy as jnp
 import numpy as np
 from jaxtyping import Array, Bool, Float, Int
 
-from ._conic import fit_conic, hartley_transform, is_ellipse, normalize_conic, sampson_distance
+from ._conic import (
+    ContourMoments,
+    contour_moments,
+    fit_conic_from_moments,
+    is_ellipse,
+    normalize_conic,
+    sampson_distance,
+    similarity,
+)
+from ._safe import safe_sqrt
 from ._linear import intrinsics_from_omega, linear_constraints, omega_basis, solve_omega
 from ._sphere import centre_from_conic, sphere_conic
 from ._status import SPHERE_FAULTS, Status
@@ -50,26 +59,21 @@ class Calibration(eqx.Module):
     """The conic fitted to each sphere image, normalised, in pixels."""
 
 
-def _rig_frame(points, use, principal_point):
-    """Similarity taking the rig's pixels to a well-conditioned frame (Hartley, all points).
+def _rig_frame(moments: ContourMoments, usable, principal_point):
+    """Similarity taking the rig's pixels to a well-conditioned frame: Hartley normalisation of
+    all used points (centroid to 0, RMS distance √2), from the per-image moments.
 
     With a known principal point the frame's origin is that point, so that its constraint is
     ω₁₃ = ω₂₃ = 0 there.
     """
-    flat = points.reshape(-1, 2)
-    weights = use.reshape(-1).astype(points.dtype)
-    h = hartley_transform(flat, weights)
-    if principal_point is None:
-        return h
-    scale = h[0, 0]
-    zero, one = jnp.zeros_like(scale), jnp.ones_like(scale)
-    return jnp.array(
-        [
-            [scale, zero, -scale * principal_point[0]],
-            [zero, scale, -scale * principal_point[1]],
-            [zero, zero, one],
-        ]
-    )
+    count = jnp.where(usable, moments.count, 0.0)
+    total = jnp.maximum(jnp.sum(count), 1.0)
+    centroid = jnp.sum(count[..., None] * moments.centroid, axis=(0, 1)) / total
+    origin = centroid if principal_point is None else principal_point
+    spread2 = moments.central[..., 2] + moments.central[..., 4]  # Σ x² + Σ y², centred
+    offset2 = jnp.sum((moments.centroid - origin) ** 2, axis=-1)
+    spread = jnp.sum(jnp.where(usable, spread2 + count * offset2, 0.0)) / total
+    return similarity(origin, jnp.sqrt(2.0) / safe_sqrt(spread))
 
 
 def _similarity_inverse(h):
@@ -128,7 +132,8 @@ def calibrate_rig(
     dtype = points.dtype
     use, status = _sphere_status(points, mask)
     pts = jnp.where(use[..., None], points, 0.0)
-    conics = jax.vmap(jax.vmap(fit_conic))(pts, use)
+    moments = jax.vmap(jax.vmap(contour_moments))(pts, use)
+    conics = jax.vmap(jax.vmap(fit_conic_from_moments))(moments)
     ellipse = jax.vmap(jax.vmap(is_ellipse))(conics)
     status = jnp.where((status == Status.OK) & ~ellipse, Status.NOT_AN_ELLIPSE, status)
     usable = status == Status.OK
@@ -137,7 +142,7 @@ def calibrate_rig(
     conics = jnp.where(usable[..., None, None], conics, placeholder)
 
     pp = None if principal_point is None else jnp.asarray(principal_point, dtype)
-    frame = _rig_frame(pts, use, pp)
+    frame = _rig_frame(moments, usable, pp)
     frame_inv = _similarity_inverse(frame)
     conics_n = jax.vmap(jax.vmap(normalize_conic))(frame_inv.T @ conics @ frame_inv)
 
@@ -263,9 +268,11 @@ def _raise_for_status(cal: Calibration, planes: str) -> None:
     usable = int(np.sum(sphere_status == Status.OK))
     message = {
         Status.TOO_FEW_SPHERES: (
-            f"only {usable} usable sphere image(s); calibration needs at least 3 in all "
-            "(2 with zero skew and a known principal point)"
-            + (", and planes='first' needs 3 views of 3 spheres" if planes == "first" else "")
+            f"only {usable} usable sphere image(s) and too few support planes for the unknowns: "
+            "each plane gives 2 constraints and needs 2 other sphere images; calibration needs "
+            "3 planes (5 unknowns), 2 with zero skew, 1 with zero skew and a known principal "
+            "point"
+            + ("; planes='first' gives one plane per view of 3 spheres" if planes == "first" else "")
         ),
         Status.DEGENERATE_CONFIGURATION: (
             "the sphere images do not determine ω (sphere centres collinear with the camera "

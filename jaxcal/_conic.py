@@ -6,6 +6,8 @@ top-left pixel. Normalised conics have Frobenius norm 1 and are positive inside 
 Every function takes one conic (or one point set); `jax.vmap` batches them.
 """
 
+from typing import NamedTuple
+
 import jax.numpy as jnp
 from jaxtyping import Array, Bool, Float
 
@@ -142,63 +144,110 @@ def intersect_line_conic(
 def sampson_distance(
     conic: Float[Array, "3 3"], points: Float[Array, "N 2"]
 ) -> Float[Array, " N"]:
-    """First-order geometric distance in pixels of each point to a conic, signed (+ inside)."""
-    m = jnp.concatenate([points, jnp.ones_like(points[:, :1])], axis=-1)
-    cm = m @ conic
-    value = jnp.sum(cm * m, axis=-1)
-    grad_norm = 2 * safe_sqrt(cm[:, 0] ** 2 + cm[:, 1] ** 2)
-    return safe_div(value, grad_norm)
+    """First-order geometric distance in pixels of each point to a conic, signed (+ inside).
+
+    `mᵀCm / |∇(mᵀCm)|`, written as elementwise polynomials (several times faster under `vmap`
+    on CPU than per-point matrix products).
+    """
+    x, y = points[:, 0], points[:, 1]
+    a, b, c = conic[0, 0], conic[0, 1], conic[1, 1]
+    d, e, f = conic[0, 2], conic[1, 2], conic[2, 2]
+    gx = a * x + b * y + d  # half the gradient
+    gy = b * x + c * y + e
+    value = x * (gx + d) + y * (gy + e) + f
+    return safe_div(value, 2 * safe_sqrt(gx * gx + gy * gy))
 
 
 def hartley_transform(
     points: Float[Array, "N 2"], weights: Float[Array, " N"]
 ) -> Float[Array, "3 3"]:
-    """Similarity `H` taking the weighted centroid to 0 and the mean distance to √2."""
+    """Similarity `H` taking the weighted centroid to 0 and the RMS distance to it to √2."""
     total = jnp.maximum(jnp.sum(weights), 1.0)
     centroid = jnp.sum(weights[:, None] * points, axis=0) / total
-    dist = safe_sqrt(jnp.sum((points - centroid) ** 2, axis=-1))
-    mean_dist = jnp.sum(weights * dist) / total
-    scale = jnp.sqrt(2.0) / jnp.where(mean_dist > 0, mean_dist, 1.0)
-    zero = jnp.zeros_like(scale)
+    spread = jnp.sum(weights * jnp.sum((points - centroid) ** 2, axis=-1)) / total
+    return similarity(centroid, jnp.sqrt(2.0) / safe_sqrt(spread))
+
+
+def similarity(centre: Float[Array, "2"], scale: Float[Array, ""]) -> Float[Array, "3 3"]:
+    """`[[s, 0, −s cx], [0, s, −s cy], [0, 0, 1]]`: `centre` to the origin, then scaled by `s`."""
+    scale = jnp.where(jnp.isfinite(scale) & (scale > 0), scale, 1.0)
+    zero, one = jnp.zeros_like(scale), jnp.ones_like(scale)
     return jnp.array(
         [
-            [scale, zero, -scale * centroid[0]],
-            [zero, scale, -scale * centroid[1]],
-            [zero, zero, jnp.ones_like(scale)],
+            [scale, zero, -scale * centre[0]],
+            [zero, scale, -scale * centre[1]],
+            [zero, zero, one],
         ]
     )
 
 
-def _scatter_blocks(x, y, w):
-    """Blocks of the scatter matrix of `[x², xy, y², x, y, 1]` from the 15 monomial moments."""
-    x2, y2, xy = x * x, y * y, x * y
-    mom = {}
-    for name, v in {
-        "00": w,
-        "10": w * x,
-        "01": w * y,
-        "20": w * x2,
-        "11": w * xy,
-        "02": w * y2,
-    }.items():
-        mom[name] = jnp.sum(v)
-    for name, v in {
-        "30": x2 * x,
-        "21": x2 * y,
-        "12": x * y2,
-        "03": y2 * y,
-        "40": x2 * x2,
-        "31": x2 * xy,
-        "22": x2 * y2,
-        "13": xy * y2,
-        "04": y2 * y2,
-    }.items():
-        mom[name] = jnp.sum(w * v)
-    g = lambda *names: jnp.array([[mom[n] for n in row] for row in names])  # noqa: E731
-    s1 = g(("40", "31", "22"), ("31", "22", "13"), ("22", "13", "04"))
-    s2 = g(("30", "21", "20"), ("21", "12", "11"), ("12", "03", "02"))
-    s3 = g(("20", "11", "10"), ("11", "02", "01"), ("10", "01", "00"))
-    return s1, s2, s3
+class ContourMoments(NamedTuple):
+    """Sufficient statistics of a contour for the direct ellipse fit."""
+
+    count: Float[Array, ""]
+    """Number of valid points."""
+    centroid: Float[Array, "2"]
+    """Their centroid in pixels."""
+    central: Float[Array, "14"]
+    """Sums of `x^a y^b` over the points centred on the centroid, `1 ≤ a + b ≤ 4`, in the order
+    of `_MOMENT_POWERS`."""
+
+
+_MOMENT_POWERS = [(1, 0), (0, 1), (2, 0), (1, 1), (0, 2), (3, 0), (2, 1), (1, 2), (0, 3),
+                  (4, 0), (3, 1), (2, 2), (1, 3), (0, 4)]  # fmt: skip
+_MOMENT_INDEX = {power: i for i, power in enumerate(_MOMENT_POWERS)}
+
+
+def contour_moments(
+    points: Float[Array, "N 2"], mask: Bool[Array, " N"] | None = None
+) -> ContourMoments:
+    """Centred monomial moments of a contour's valid points (two passes over the points).
+
+    Masked points may hold anything (NaN included): they are replaced before any arithmetic.
+    """
+    valid = jnp.ones(points.shape[:1], bool) if mask is None else mask
+    pts = jnp.where(valid[:, None], points, 0.0)
+    count = jnp.sum(valid.astype(points.dtype))
+    centroid = jnp.sum(pts, axis=0) / jnp.maximum(count, 1.0)
+    x = jnp.where(valid, pts[:, 0] - centroid[0], 0.0)
+    y = jnp.where(valid, pts[:, 1] - centroid[1], 0.0)
+    x2, xy, y2 = x * x, x * y, y * y
+    terms = [x, y, x2, xy, y2, x2 * x, x2 * y, x * y2, y2 * y,
+             x2 * x2, x2 * xy, x2 * y2, xy * y2, y2 * y2]  # fmt: skip
+    return ContourMoments(count, centroid, jnp.stack([jnp.sum(t) for t in terms]))
+
+
+def fit_conic_from_moments(moments: ContourMoments) -> Float[Array, "3 3"]:
+    """The direct ellipse fit of `fit_conic` from a contour's moments."""
+    count, centroid, central = moments
+    n = jnp.maximum(count, 1.0)
+    spread = (central[_MOMENT_INDEX[2, 0]] + central[_MOMENT_INDEX[0, 2]]) / n
+    scale = jnp.sqrt(2.0) / jnp.where(spread > 0, jnp.sqrt(jnp.where(spread > 0, spread, 1.0)), 1.0)
+    # Moments of the Hartley-normalised points (centroid 0, RMS distance √2), divided by n.
+    norm = {(0, 0): jnp.ones_like(n)}
+    for power, i in _MOMENT_INDEX.items():
+        norm[power] = central[i] * scale ** sum(power) / n
+
+    def block(rows):
+        return jnp.array([[norm[p] for p in row] for row in rows])
+
+    s1 = block([[(4, 0), (3, 1), (2, 2)], [(3, 1), (2, 2), (1, 3)], [(2, 2), (1, 3), (0, 4)]])
+    s2 = block([[(3, 0), (2, 1), (2, 0)], [(2, 1), (1, 2), (1, 1)], [(1, 2), (0, 3), (0, 2)]])
+    s3 = block([[(2, 0), (1, 1), (1, 0)], [(1, 1), (0, 2), (0, 1)], [(1, 0), (0, 1), (0, 0)]])
+    adj_s3 = adjugate3(s3)
+    det_s3 = jnp.sum(s3[0] * adj_s3[:, 0])
+    # Linear part as a function of the quadratic part: a2 = T a1, T = −S3⁻¹ S2ᵀ.
+    t = -safe_div(adj_s3 @ s2.T, det_s3)
+    reduced = s1 + s2 @ t
+    reduced = (reduced + reduced.T) / 2
+    constraint = _FITZGIBBON.astype(reduced.dtype)
+    roots, _ = cubic_real_roots(pencil_cubic(reduced, constraint))
+    # One positive generalised eigenvalue (zero for exact points), the ellipse; two negative.
+    lam = jnp.max(roots)
+    a1 = null_vector3(reduced - lam * constraint)
+    coeffs = jnp.concatenate([a1, t @ a1])
+    h = similarity(centroid, scale)
+    return normalize_conic(h.T @ conic_from_coefficients(coeffs) @ h)
 
 
 def fit_conic(
@@ -208,38 +257,18 @@ def fit_conic(
 
     Minimises the algebraic error `Σ (mᵀ C m)²` subject to `4ac − b² = 1` after Hartley
     normalisation of the points, which makes it invariant to similarity transforms of the image
-    and agree with `cv2.fitEllipseDirect`. The 3 × 3 generalised eigenproblem is solved by its
-    characteristic cubic in closed form, so the fit is exact on noise-free points, where the
-    scatter matrix is singular.
+    and agree with `cv2.fitEllipseDirect`. The scatter matrix comes from the contour's monomial
+    moments, and the 3 × 3 generalised eigenproblem is solved by its characteristic cubic in
+    closed form, so the fit is exact on noise-free points, where the scatter matrix is singular.
 
     **Arguments:**
 
     - `points`: `(N, 2)` pixel coordinates, `N ≥ 5` valid.
-    - `mask`: `(N,)` bool, False for points to ignore (ragged point counts), or None.
+    - `mask`: `(N,)` bool, False for points to ignore (ragged point counts; their values may be
+      anything, NaN included), or None.
 
     **Returns:**
 
     The normalised `(3, 3)` conic, in pixels.
     """
-    weights = (
-        jnp.ones(points.shape[:1], points.dtype) if mask is None else mask.astype(points.dtype)
-    )
-    h = hartley_transform(points, weights)
-    x = h[0, 0] * points[:, 0] + h[0, 2]
-    y = h[1, 1] * points[:, 1] + h[1, 2]
-    x = jnp.where(weights > 0, x, 0.0)
-    y = jnp.where(weights > 0, y, 0.0)
-    s1, s2, s3 = _scatter_blocks(x, y, weights)
-    adj_s3 = adjugate3(s3)
-    det_s3 = jnp.sum(s3[0] * adj_s3[:, 0])
-    # Linear part as a function of the quadratic part: a2 = T a1, T = −S3⁻¹ S2ᵀ.
-    t = -safe_div(adj_s3 @ s2.T, det_s3)
-    reduced = s1 + s2 @ t
-    reduced = (reduced + reduced.T) / 2
-    constraint = _FITZGIBBON.astype(points.dtype)
-    roots, _ = cubic_real_roots(pencil_cubic(reduced, constraint))
-    # One positive generalised eigenvalue (zero for exact points), the ellipse; two negative.
-    lam = jnp.max(roots)
-    a1 = null_vector3(reduced - lam * constraint)
-    coeffs = jnp.concatenate([a1, t @ a1])
-    return normalize_conic(h.T @ conic_from_coefficients(coeffs) @ h)
+    return fit_conic_from_moments(contour_moments(points, mask))

@@ -23,9 +23,10 @@ class Status(enum.IntEnum):
     """A sphere image's points do not determine a real ellipse (collinear or repeated points);
     it was left out."""
     TOO_FEW_SPHERES = 5
-    """Too few usable support planes for the unknowns of ω: each gives two constraints, and a
-    plane needs two other sphere images; 3 sphere images are needed (5 unknowns), 2 with
-    constraints that leave 3 unknowns or fewer."""
+    """Too few usable support planes for the unknowns of ω. Each plane gives two constraints and
+    its vanishing line needs two other sphere images: at least 3 sphere images in all, and 3
+    usable planes (5 unknowns) without constraints, 2 with zero skew, 1 with zero skew and a
+    known principal point. `planes="first"` uses one plane per view with 3 sphere images."""
     DEGENERATE_CONFIGURATION = 6
     """The constraints do not determine ω: e.g. sphere centres collinear with the camera centre,
     or every support plane the same."""
