@@ -5,8 +5,9 @@ Normalised undistorted image coordinates `x_u = (X/Z, Y/Z)` map to distorted one
 "Distortion"). This is what `cv2.projectPoints` computes with `distCoeffs = (k1, k2, 0, 0, 0)`.
 """
 
+import jax
 import jax.numpy as jnp
-from jaxtyping import Array, Float
+from jaxtyping import Array, Bool, Float
 
 
 def distort(normalised: Float[Array, "*batch 2"], dist: Float[Array, "2"]) -> Float[Array, "*batch 2"]:
@@ -23,3 +24,55 @@ def project(
     if dist is not None:
         normalised = distort(normalised, dist)
     return normalised @ K[:2, :2].T + K[:2, 2]
+
+
+def _radial_residual(rho, r_d, dist):
+    """`f(ρ) = ρ (1 + k1 ρ² + k2 ρ⁴) − r_d` and its slope `f'(ρ)`."""
+    rho2 = rho * rho
+    f = rho * (1 + dist[0] * rho2 + dist[1] * rho2 * rho2) - r_d
+    return f, 1 + 3 * dist[0] * rho2 + 5 * dist[1] * rho2 * rho2
+
+
+def undistort(
+    distorted: Float[Array, "*batch 2"], dist: Float[Array, "2"], steps: int = 8
+) -> tuple[Float[Array, "*batch 2"], Bool[Array, " *batch"]]:
+    """Invert `distort`: undistorted normalised coordinates of distorted ones.
+
+    The radial distance is found by Newton's method on `ρ (1 + k1 ρ² + k2 ρ⁴) = r_d` (`steps`
+    iterations without gradient, then one differentiated step, which gives the derivative of
+    the exact inverse by the implicit function theorem). The direction is unchanged.
+
+    **Returns:**
+
+    `(undistorted, converged)`: converged is False where the distortion is not invertible at that
+    radius (the radial map is not increasing there) or Newton's method did not converge.
+    """
+    r_d = jnp.sqrt(jnp.sum(distorted**2, axis=-1))
+    r_const, dist_const = jax.lax.stop_gradient(r_d), jax.lax.stop_gradient(dist)
+    rho = r_const
+    for _ in range(steps):
+        f, slope = _radial_residual(rho, r_const, dist_const)
+        rho = rho - f / jnp.where(slope > 0, slope, 1.0)
+    # One step with gradients: ρ − f(ρ)/f'(ρ) has the implicit-function derivative at the root.
+    f, slope = _radial_residual(rho, r_d, dist)
+    rho_final = rho - f / jnp.where(slope > 0, slope, 1.0)
+    nonzero = r_d > 0
+    scale = jnp.where(nonzero, rho_final / jnp.where(nonzero, r_d, 1.0), 1.0)
+    tol = 1e3 * jnp.finfo(distorted.dtype).eps * jnp.maximum(r_d, 1.0)
+    converged = (slope > 0) & (jnp.abs(f) <= tol) & (rho >= 0)
+    return distorted * scale[..., None], converged
+
+
+def distortion_jacobian(
+    normalised: Float[Array, "*batch 2"], dist: Float[Array, "2"]
+) -> Float[Array, "*batch 2 2"]:
+    """Jacobian `∂x_d / ∂x_u` of `distort` at undistorted normalised coordinates.
+
+    `x_d = x_u s(r²)` with `s = 1 + k1 r² + k2 r⁴`: `J = s I + 2 s'(r²) x_u x_uᵀ`.
+    """
+    r2 = jnp.sum(normalised**2, axis=-1)
+    s = 1 + dist[0] * r2 + dist[1] * r2 * r2
+    ds = dist[0] + 2 * dist[1] * r2
+    eye = jnp.eye(2, dtype=normalised.dtype)
+    outer = normalised[..., :, None] * normalised[..., None, :]
+    return s[..., None, None] * eye + 2 * ds[..., None, None] * outer

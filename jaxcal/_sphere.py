@@ -10,7 +10,8 @@ import jax.numpy as jnp
 from jaxtyping import Array, Float
 
 from ._conic import normalize_conic
-from ._cubic import adjugate3
+from ._cubic import cubic_real_roots, det3, null_vector3, pencil_cubic
+from ._safe import safe_div, safe_sqrt
 
 
 def inverse_intrinsics(K: Float[Array, "3 3"]) -> Float[Array, "3 3"]:
@@ -44,8 +45,10 @@ def cone_from_conic(
 ) -> tuple[Float[Array, "3"], Float[Array, ""]]:
     """Axis and half-angle of the right circular cone whose image through `K` is `conic`.
 
-    `Q̂ = Kᵀ C K` has one eigenvalue of one sign (its eigenvector is the axis) and two of the
-    other (equal without noise); `tan² α = −λ₁ / mean(λ₂, λ₃)`.
+    `Q̂ = Kᵀ C K` has one eigenvalue `λ₁` of one sign (its eigenvector is the axis) and two of
+    the other (equal without noise): `tan² α = −λ₁ / mean(λ₂, λ₃) = −2 λ₁ / (tr Q̂ − λ₁)`.
+    `λ₁` is the largest root of the characteristic cubic and the axis the null vector of
+    `Q̂ − λ₁ I`, in closed form: no eigensolver, and no derivative through the repeated pair.
 
     **Returns:**
 
@@ -54,12 +57,14 @@ def cone_from_conic(
     cone = K.T @ conic @ K
     cone = cone / jnp.sqrt(jnp.sum(cone**2))
     # With det > 0 the single eigenvalue is the positive (largest) one.
-    sign = jnp.where(jnp.sum(cone * adjugate3(cone).T) > 0, 1.0, -1.0).astype(conic.dtype)
-    evals, evecs = jnp.linalg.eigh(sign * cone)
-    axis = evecs[:, 2]
+    cone = jnp.where(det3(cone) > 0, cone, -cone)
+    eye = jnp.eye(3, dtype=cone.dtype)
+    roots, _ = cubic_real_roots(pencil_cubic(cone, eye))
+    lam = jnp.max(roots)
+    axis = null_vector3(cone - lam * eye)
     axis = jnp.where(axis[2] < 0, -axis, axis)
-    tan2 = -evals[2] / ((evals[0] + evals[1]) / 2)
-    alpha = jnp.arctan(jnp.sqrt(jnp.maximum(tan2, 0.0)))
+    tan2 = safe_div(-2 * lam, jnp.trace(cone) - lam)
+    alpha = jnp.arctan(safe_sqrt(tan2))
     return axis, alpha
 
 
@@ -72,7 +77,7 @@ def centre_from_conic(
     the centre (DESIGN, "Sphere centres").
     """
     axis, alpha = cone_from_conic(conic, K)
-    return radius / jnp.sin(alpha) * axis
+    return safe_div(radius, jnp.sin(alpha)) * axis
 
 
 def contour_points(
