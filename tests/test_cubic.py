@@ -10,7 +10,23 @@ from jaxcal._cubic import adjugate3, cubic_real_roots, det3, null_vector3, penci
 DTYPES = [np.float32, np.float64]
 EPS = {np.float32: float(np.finfo(np.float32).eps), np.float64: float(np.finfo(np.float64).eps)}
 
-_roots = jax.jit(jax.vmap(cubic_real_roots))
+_roots_batch = jax.jit(jax.vmap(cubic_real_roots))
+_PAD = 64
+
+
+def _roots(coeffs):
+    """Batched roots, padded to one batch size so that each dtype compiles once."""
+    n = coeffs.shape[0]
+    assert n <= _PAD
+    filler = jnp.broadcast_to(jnp.asarray([-6.0, 11.0, -6.0, 1.0], coeffs.dtype), (_PAD - n, 4))
+    roots, three_real = _roots_batch(jnp.concatenate([coeffs, filler]))
+    return roots[:n], three_real[:n]
+
+
+_roots_only = lambda c: cubic_real_roots(c)[0]  # noqa: E731
+_one_roots = jax.jit(cubic_real_roots)
+_one_jacfwd = jax.jit(jax.jacfwd(_roots_only))
+_one_jacrev = jax.jit(jax.jacrev(_roots_only))
 
 
 def _coeffs(roots, scale=1.0):
@@ -38,7 +54,7 @@ def _three_real_cases(rng, n):
     roots[:, 1] = np.maximum(roots[:, 1], roots[:, 0] + 0.3)
     roots[:, 2] = np.maximum(roots[:, 2], roots[:, 1] + 0.3)
     scale = 10.0 ** rng.uniform(-3, 3, n) * rng.choice([-1.0, 1.0], n)
-    return roots, np.stack([_coeffs(r, s) for r, s in zip(roots, scale)])
+    return roots, np.stack([_coeffs(r, s) for r, s in zip(roots, scale, strict=True)])
 
 
 def _one_real_cases(rng, n):
@@ -46,7 +62,7 @@ def _one_real_cases(rng, n):
     pair = rng.uniform(-5, 5, n) + 1j * rng.uniform(0.5, 4, n)
     scale = 10.0 ** rng.uniform(-3, 3, n) * rng.choice([-1.0, 1.0], n)
     coeffs = np.stack(
-        [_coeffs([r, p, np.conj(p)], s) for r, p, s in zip(real, pair, scale)]
+        [_coeffs([r, p, np.conj(p)], s) for r, p, s in zip(real, pair, scale, strict=True)]
     )
     return real, coeffs
 
@@ -63,10 +79,11 @@ def test_three_real_roots_match_numpy(dtype):
     want = np.stack([_np_real_roots(c) for c in coeffs])
     assert want.shape == (64, 3)
     assert np.all(np.diff(got, axis=-1) >= 0), "roots must be ascending"
-    tol = 20 * _root_tolerance(coeffs, want, EPS[dtype])
-    np.testing.assert_array_less(np.abs(got - want), tol + 1e-300)
+    np.testing.assert_array_less(np.abs(got - want), 20 * _root_tolerance(coeffs, want, EPS[dtype]))
     # and against the roots the cubics were built from (an oracle independent of numpy.roots)
-    np.testing.assert_allclose(got, roots, rtol=0, atol=200 * EPS[dtype] * 10)
+    np.testing.assert_array_less(
+        np.abs(got - roots), 20 * _root_tolerance(coeffs, roots, EPS[dtype])
+    )
 
 
 @pytest.mark.parametrize("dtype", DTYPES)
@@ -91,14 +108,16 @@ def test_near_double_roots(gap):
     centre = rng.uniform(-3, 3, 16)
     other = centre + rng.choice([-1.0, 1.0], 16) * rng.uniform(1, 4, 16)
     roots = np.sort(np.stack([centre, centre + gap, other], axis=-1), axis=-1)
-    coeffs = np.stack([_coeffs(r, s) for r, s in zip(roots, rng.uniform(0.5, 2, 16))])
+    coeffs = np.stack([_coeffs(r, s) for r, s in zip(roots, rng.uniform(0.5, 2, 16), strict=True)])
     got, three_real = _roots(jnp.asarray(coeffs))
     assert np.all(np.asarray(three_real))
     got = np.asarray(got)
     want = np.stack([_np_real_roots(c) for c in coeffs])
     tol = 20 * _root_tolerance(coeffs, roots, EPS[np.float64])
     np.testing.assert_array_less(np.abs(got - roots), tol)
-    np.testing.assert_array_less(np.abs(want - roots), tol)  # numpy is no better than the bound
+    np.testing.assert_array_less(
+        np.abs(want - roots), tol
+    )  # the bound is realistic: numpy meets it
     # the two close roots stay distinct, in order, and `gap` apart
     assert np.all(np.diff(got, axis=-1) >= 0)
     low_pair = roots[:, 0] == centre
@@ -109,20 +128,21 @@ def test_near_double_roots(gap):
 @pytest.mark.parametrize("gap", [1e-2, 1e-4, 1e-6])
 def test_near_double_complex_pair(gap):
     """A complex pair `u ± i·gap` near the real axis: one real root, the far one."""
-    coeffs = np.stack(
-        [_coeffs([r, 1 + 1j * gap, 1 - 1j * gap], 1.5) for r in (-2.0, 0.3, 4.0)]
-    )
+    coeffs = np.stack([_coeffs([r, 1 + 1j * gap, 1 - 1j * gap], 1.5) for r in (-2.0, 0.3, 4.0)])
     got, three_real = _roots(jnp.asarray(coeffs))
     assert not np.any(np.asarray(three_real))
-    np.testing.assert_allclose(np.asarray(got), np.array([[-2.0] * 3, [0.3] * 3, [4.0] * 3]),
-                               atol=1e-12)
+    np.testing.assert_allclose(
+        np.asarray(got), np.array([[-2.0] * 3, [0.3] * 3, [4.0] * 3]), atol=1e-12
+    )
 
 
 @pytest.mark.parametrize("dtype", DTYPES)
 def test_scaled_coefficients(dtype):
     """Roots do not depend on the scale (or sign) of the coefficients."""
     top = 150 if dtype == np.float64 else 15
-    scales = np.concatenate([10.0 ** np.linspace(-top, top, 7), -(10.0 ** np.linspace(-top, top, 7))])
+    scales = np.concatenate(
+        [10.0 ** np.linspace(-top, top, 7), -(10.0 ** np.linspace(-top, top, 7))]
+    )
     base = [np.array([1.0, 2.0, 3.0]), np.array([-0.5, 1 + 2j, 1 - 2j])]
     coeffs = np.stack([_coeffs(r, s) for r in base for s in scales]).astype(dtype)
     got, three_real = _roots(jnp.asarray(coeffs))
@@ -146,12 +166,14 @@ def test_widely_spread_roots_relative_accuracy():
 
 def test_special_depressed_cubics():
     """p, q = 0 edge cases: x³ − x (q = 0), x³ + x (p > 0, q = 0), x³ − 1 (p = 0)."""
-    coeffs = np.array([[0.0, -1.0, 0.0, 1.0], [0.0, 1.0, 0.0, 1.0], [-1.0, 0.0, 0.0, 1.0],
-                       [-8.0, 0.0, 0.0, 1.0]])
+    coeffs = np.array(
+        [[0.0, -1.0, 0.0, 1.0], [0.0, 1.0, 0.0, 1.0], [-1.0, 0.0, 0.0, 1.0], [-8.0, 0.0, 0.0, 1.0]]
+    )
     got, three_real = _roots(jnp.asarray(coeffs))
     np.testing.assert_array_equal(np.asarray(three_real), [True, False, False, False])
-    np.testing.assert_allclose(np.asarray(got), [[-1, 0, 1], [0, 0, 0], [1, 1, 1], [2, 2, 2]],
-                               atol=1e-14)
+    np.testing.assert_allclose(
+        np.asarray(got), [[-1, 0, 1], [0, 0, 0], [1, 1, 1], [2, 2, 2]], atol=1e-14
+    )
 
 
 # --- derivatives ------------------------------------------------------------------------------
@@ -164,35 +186,48 @@ def _implicit_jacobian(coeffs, x):
     return -(x[:, None] ** np.arange(4)) / dp[:, None]
 
 
-def _central_difference(f, x, h):
-    """Jacobian of f at x by central differences, all perturbations in one vmapped call."""
+def _central_difference(f_batched, x, h):
+    """Jacobian of f at x by central differences; `f_batched` maps a batch of inputs."""
     steps = h * np.eye(x.size).reshape((x.size,) + x.shape)
-    fp = np.asarray(jax.vmap(f)(jnp.asarray(x + steps)))
-    fm = np.asarray(jax.vmap(f)(jnp.asarray(x - steps)))
+    fp = np.asarray(f_batched(jnp.asarray(x + steps)))
+    fm = np.asarray(f_batched(jnp.asarray(x - steps)))
     return np.moveaxis((fp - fm) / (2 * h), 0, -1)
 
 
 @pytest.mark.parametrize("kind", ["three_real", "one_real"])
 def test_root_gradients(kind):
+    """jit(jacfwd) = jit(jacrev) = central differences = implicit-function gradient."""
     rng = np.random.default_rng(3)
-    if kind == "three_real":
-        _, coeffs = _three_real_cases(rng, 6)
-        coeffs /= np.abs(coeffs[:, 3:])  # unit leading coefficient keeps FD steps meaningful
-    else:
-        _, coeffs = _one_real_cases(rng, 6)
-        coeffs /= np.abs(coeffs[:, 3:])
-    f = lambda c: cubic_real_roots(c)[0]  # noqa: E731
-    jf = jax.jit(jax.vmap(jax.jacfwd(f)))(jnp.asarray(coeffs))
-    jr = jax.jit(jax.vmap(jax.jacrev(f)))(jnp.asarray(coeffs))
+    cases = _three_real_cases if kind == "three_real" else _one_real_cases
+    _, coeffs = cases(rng, 6)
+    coeffs /= np.abs(coeffs[:, 3:])  # unit leading coefficient keeps the FD step meaningful
     x = np.asarray(_roots(jnp.asarray(coeffs))[0])
-    np.testing.assert_allclose(np.asarray(jf), np.asarray(jr), rtol=1e-10, atol=1e-12)
-    fd_f = jax.jit(jax.vmap(f))
-    for c, j, xi in zip(coeffs, np.asarray(jf), x):
-        fd = _central_difference(fd_f, c, 1e-6)
-        scale = np.max(np.abs(fd))
-        assert np.max(np.abs(j - fd)) < 1e-6 * scale
-        np.testing.assert_allclose(j, _implicit_jacobian(c, xi), rtol=1e-8,
-                                   atol=1e-10 * np.max(np.abs(j)))
+    batched = lambda cs: _roots(cs)[0]  # noqa: E731
+    for ci, xi in zip(coeffs, x, strict=True):
+        jf = np.asarray(_one_jacfwd(jnp.asarray(ci)))
+        jr = np.asarray(_one_jacrev(jnp.asarray(ci)))
+        np.testing.assert_allclose(jf, jr, rtol=1e-10, atol=1e-12)
+        fd = _central_difference(batched, ci, 1e-6)
+        assert np.max(np.abs(jf - fd)) < 1e-6 * np.max(np.abs(fd))
+        np.testing.assert_allclose(
+            jf, _implicit_jacobian(ci, xi), rtol=1e-8, atol=1e-10 * np.max(np.abs(jf))
+        )
+
+
+@pytest.mark.parametrize("mode", ["jacfwd", "jacrev"])
+def test_root_gradients_under_jit_vmap(mode):
+    """The batched derivative (jit of vmap, as in a batched refinement) is the implicit one too."""
+    rng = np.random.default_rng(4)
+    coeffs = np.concatenate([_three_real_cases(rng, 48)[1], _one_real_cases(rng, 16)[1]])
+    coeffs /= np.abs(coeffs[:, 3:])
+    jac = jax.jit(jax.vmap(getattr(jax, mode)(_roots_only)))(jnp.asarray(coeffs))
+    x = np.asarray(_roots(jnp.asarray(coeffs))[0])
+    want = np.stack([_implicit_jacobian(c, xi) for c, xi in zip(coeffs, x, strict=True)])
+    err = np.max(np.abs(np.asarray(jac) - want), axis=(-1, -2)) / np.max(
+        np.abs(want), axis=(-1, -2)
+    )
+    bad = np.flatnonzero(err > 1e-7)
+    assert bad.size == 0, f"{bad.size}/64 cubics with a wrong {mode}; worst rel err {err.max():.3g}"
 
 
 @pytest.mark.parametrize(
@@ -209,26 +244,27 @@ def test_root_gradients(kind):
 def test_jit_grad_finite_at_singular_points(coeffs):
     """NaN regression (as jaxlie's test_so3_nan): double and triple roots, p = q = 0."""
     c = jnp.asarray(coeffs)
-    roots, _ = cubic_real_roots(c)
-    assert np.all(np.isfinite(np.asarray(roots)))
+    roots, _ = _one_roots(c)
     residual = np.polyval(np.asarray(coeffs)[::-1], np.asarray(roots))
     assert np.all(np.abs(residual) < 1e-12)
-    for i in range(3):
-        g = jax.jit(jax.grad(lambda c, i=i: cubic_real_roots(c)[0][i]))(c)
-        assert np.all(np.isfinite(np.asarray(g))), (coeffs, i, g)
-    g_sum = jax.jit(jax.grad(lambda c: jnp.sum(cubic_real_roots(c)[0])))(c)
-    assert np.all(np.isfinite(np.asarray(g_sum)))
-    jr = jax.jit(jax.jacrev(lambda c: cubic_real_roots(c)[0]))(c)
-    assert np.all(np.isfinite(np.asarray(jr)))
+    for jac in (_one_jacfwd, _one_jacrev):
+        g = np.asarray(jac(c))
+        assert np.all(np.isfinite(g)), (coeffs, jac, g)
 
 
 def test_simple_root_gradient_exact_next_to_a_double_root():
     """At (x − 1)²(x − 2) the simple root 2 still has the implicit-function gradient."""
     c = np.array([-2.0, 5.0, -4.0, 1.0])
-    roots, three_real = cubic_real_roots(jnp.asarray(c))
-    np.testing.assert_allclose(np.asarray(roots), [1.0, 1.0, 2.0], atol=1e-7)
-    g = jax.jit(jax.grad(lambda c: cubic_real_roots(c)[0][2]))(jnp.asarray(c))
-    np.testing.assert_allclose(np.asarray(g), _implicit_jacobian(c, np.array([2.0]))[0], rtol=1e-6)
+    roots = np.asarray(_one_roots(jnp.asarray(c))[0])
+    # Rounding decides whether the exact double root reads as three real roots or one.
+    assert np.all((np.abs(roots - 1) < 1e-7) | (np.abs(roots - 2) < 1e-12))
+    simple = np.flatnonzero(np.abs(roots - 2) < 1e-12)
+    assert simple.size >= 1
+    for jac in (_one_jacfwd, _one_jacrev):
+        g = np.asarray(jac(jnp.asarray(c)))[simple]
+        np.testing.assert_allclose(
+            g, np.broadcast_to(_implicit_jacobian(c, np.array([2.0])), g.shape), rtol=1e-6
+        )
 
 
 def test_grad_finite_along_a_path_through_a_double_root():
@@ -239,16 +275,19 @@ def test_grad_finite_along_a_path_through_a_double_root():
         cub = jnp.stack([2 + 2 * t, -3 - t, -t, jnp.ones_like(t)])
         return cubic_real_roots(cub)[0]
 
-    for t in [0.0, 1e-9, -1e-9]:
-        jac = jax.jit(jax.jacfwd(f))(jnp.asarray(t))
-        assert np.all(np.isfinite(np.asarray(jac)))
-    jr = jax.jit(jax.jacrev(f))(jnp.asarray(0.0))
-    assert np.all(np.isfinite(np.asarray(jr)))
+    ts = jnp.asarray([0.0, 1e-9, -1e-9, 1e-4])
+    jac = np.asarray(jax.jit(jax.vmap(jax.jacfwd(f)))(ts))
+    assert np.all(np.isfinite(jac))
     # the simple root −2 does not move with t
-    np.testing.assert_allclose(np.asarray(jr)[0], 0.0, atol=1e-9)
+    np.testing.assert_allclose(jac[:, 0], 0.0, atol=1e-9)
+    # away from the double root the moving root 1 + t has derivative 1, the fixed one 0
+    np.testing.assert_allclose(np.sort(jac[3, 1:]), [0.0, 1.0], atol=1e-6)
 
 
 # --- pencil cubic, determinant, adjugate, null vector -----------------------------------------
+
+
+_pencil = jax.jit(jax.vmap(pencil_cubic))
 
 
 @pytest.mark.parametrize("dtype", DTYPES)
@@ -260,7 +299,7 @@ def test_pencil_cubic_matches_numpy_det(dtype, symmetric):
     if symmetric:
         a, b = a + np.swapaxes(a, -1, -2), b + np.swapaxes(b, -1, -2)
     a, b = a.astype(dtype), b.astype(dtype)
-    coeffs = np.asarray(jax.jit(jax.vmap(pencil_cubic))(jnp.asarray(a), jnp.asarray(b)), np.float64)
+    coeffs = np.asarray(_pencil(jnp.asarray(a), jnp.asarray(b)), np.float64)
     assert coeffs.shape == (32, 4)
     a64, b64 = a.astype(np.float64), b.astype(np.float64)
     for lam in [-3.7, -1.0, 0.0, 0.25, 1.0, 2.0, 11.0]:
@@ -274,7 +313,7 @@ def test_pencil_cubic_leading_terms():
     """c0 = det a, c3 = −det b, independently of the λ evaluations above."""
     rng = np.random.default_rng(5)
     a, b = rng.normal(size=(2, 8, 3, 3))
-    coeffs = np.asarray(jax.vmap(pencil_cubic)(jnp.asarray(a), jnp.asarray(b)))
+    coeffs = np.asarray(_pencil(jnp.asarray(a), jnp.asarray(b)))
     np.testing.assert_allclose(coeffs[:, 0], np.linalg.det(a), rtol=1e-12, atol=1e-14)
     np.testing.assert_allclose(coeffs[:, 3], -np.linalg.det(b), rtol=1e-12, atol=1e-14)
 
@@ -289,6 +328,10 @@ def _np_cofactor_adjugate(m):
     return adj
 
 
+_det3 = jax.jit(det3)
+_adj3 = jax.jit(adjugate3)
+
+
 @pytest.mark.parametrize("dtype", DTYPES)
 def test_det3_and_adjugate3_match_numpy(dtype):
     rng = np.random.default_rng(6)
@@ -297,16 +340,19 @@ def test_det3_and_adjugate3_match_numpy(dtype):
     m = m.astype(dtype)
     m64 = m.astype(np.float64)
     tol = 50 * EPS[dtype]
-    d = np.asarray(jax.jit(det3)(jnp.asarray(m)), np.float64)
+    d = np.asarray(_det3(jnp.asarray(m)), np.float64)
     np.testing.assert_allclose(d, np.linalg.det(m64), atol=tol * 10)
-    adj = np.asarray(jax.jit(adjugate3)(jnp.asarray(m)), np.float64)
+    adj = np.asarray(_adj3(jnp.asarray(m)), np.float64)
     np.testing.assert_allclose(adj, _np_cofactor_adjugate(m64), atol=tol * 10)
     # adj(m) m = det(m) I, and adj = det · inv for the invertible ones
-    np.testing.assert_allclose(adj @ m64, np.linalg.det(m64)[:, None, None] * np.eye(3),
-                               atol=tol * 30)
+    np.testing.assert_allclose(
+        adj @ m64, np.linalg.det(m64)[:, None, None] * np.eye(3), atol=tol * 30
+    )
     inv = np.linalg.inv(m64[8:])
-    np.testing.assert_allclose(adj[8:], np.linalg.det(m64[8:])[:, None, None] * inv,
-                               atol=tol * 100)
+    np.testing.assert_allclose(adj[8:], np.linalg.det(m64[8:])[:, None, None] * inv, atol=tol * 100)
+
+
+_null = jax.jit(jax.vmap(null_vector3))
 
 
 def _rank2(rng, n, s3=0.0):
@@ -329,7 +375,7 @@ def test_null_vector3_of_rank2(dtype):
         ]
     )
     m = np.concatenate([m, structured]).astype(dtype)
-    got = np.asarray(jax.jit(jax.vmap(null_vector3))(jnp.asarray(m)), np.float64)
+    got = np.asarray(_null(jnp.asarray(m)), np.float64)
     np.testing.assert_allclose(np.linalg.norm(got, axis=-1), 1.0, atol=10 * EPS[dtype])
     m64 = m.astype(np.float64)
     residual = np.linalg.norm(np.einsum("nij,nj->ni", m64, got), axis=-1)
@@ -344,7 +390,7 @@ def test_null_vector3_near_rank2_is_smallest_singular_vector():
     """σ₃ small but not zero: the smallest right singular vector, to first order in σ₃/σ₂."""
     rng = np.random.default_rng(8)
     for s3 in [1e-4, 1e-8]:
-        m, null = _rank2(rng, 16, s3)
-        got = np.asarray(jax.vmap(null_vector3)(jnp.asarray(m)))
+        m, null = _rank2(rng, 36, s3)  # the batch size of the test above: no recompilation
+        got = np.asarray(_null(jnp.asarray(m)))
         err = 1 - np.abs(np.sum(got * null, -1))  # 1 − cos(angle) ≈ angle² / 2
         assert np.all(err < (20 * s3) ** 2 + 1e-15), (s3, err.max())

@@ -1,0 +1,310 @@
+"""Refinement to the statistical limit: K, k1, k2 and sphere centres by Levenberg–Marquardt.
+
+The residual is in pixels: the Sampson distance of every contour point to the sphere image
+predicted by the camera (K, k1, k2) and the sphere's centre `q` (radius units), measured in the
+observed (distorted) image. The cone-angle residual × f of the paper is biased (DESIGN).
+
+Structure (DESIGN, "Refinement"): every sphere's residuals depend only on the camera (at most 7
+parameters) and its own three, so `JᵀJ` is arrow-shaped. `optimistix.LevenbergMarquardt` solves
+each step through that structure (`jaxcal._arrow.ArrowCholesky`: Schur complement on the camera,
+3 × 3 blocks per sphere), and the inverse Schur complement is the covariance of the camera
+parameters with every sphere free.
+
+Without distortion, each sphere image's contour is first reduced to its geometric ellipse fit
+and that fit's information matrix (`jaxcal._ellipse`): 5 whitened residuals per sphere image
+instead of one per point, as efficient as the full problem (DESIGN). With distortion the
+residuals are per point.
+"""
+
+from typing import NamedTuple
+
+import jax
+import jax.numpy as jnp
+import lineax as lx
+import optimistix as optx
+from jaxtyping import Array, Bool, Float
+
+from ._conic import similarity
+from ._distortion import distortion_jacobian, undistort
+from ._solver import ArrowCholesky, LevenbergMarquardt
+from ._ellipse import EllipseFit, ellipse_from_matrix, fit_ellipse_geometric
+from ._safe import safe_div, safe_sqrt
+from ._small import cholesky_solve_unrolled
+from ._sphere import cone_matrix, inverse_intrinsics
+
+PARAMETER_NAMES = ("fx", "fy", "skew", "u0", "v0", "k1", "k2")
+"""Order of `Calibration.cov` and the keys of `Calibration.std` (estimated ones only)."""
+
+UNDETERMINED_RELATIVE_STD = 0.05
+"""A focal length whose relative standard deviation exceeds this is reported UNDETERMINED."""
+
+
+class Layout(NamedTuple):
+    """Which camera parameters are free. Static (hashable) under `jit`."""
+
+    intrinsics: tuple[str, ...]
+    """Free intrinsics among `"f"` (fx = fy), `"fx"`, `"fy"`, `"skew"`, `"u0"`, `"v0"`."""
+    distortion: bool
+    """Whether k1, k2 are free."""
+
+    @classmethod
+    def make(cls, constraints, principal_point_known: bool, K_known: bool, distortion: bool):
+        if K_known:
+            return cls((), distortion)
+        names = ["f"] if "unit_aspect" in constraints else ["fx", "fy"]
+        if not ("zero_skew" in constraints or "unit_aspect" in constraints):
+            names.append("skew")
+        if not principal_point_known:
+            names += ["u0", "v0"]
+        return cls(tuple(names), distortion)
+
+    @property
+    def size(self) -> int:
+        return len(self.intrinsics) + 2 * self.distortion
+
+    @property
+    def estimated(self) -> tuple[str, ...]:
+        """The `PARAMETER_NAMES` that are estimated."""
+        names = set(self.intrinsics)
+        if "f" in names:
+            names |= {"fx", "fy"}
+        if self.distortion:
+            names |= {"k1", "k2"}
+        return tuple(n for n in PARAMETER_NAMES if n in names)
+
+
+def _scale(K0):
+    """Pixels per unit of the camera parameters: the geometric mean focal length."""
+    return jnp.sqrt(jnp.abs(K0[0, 0] * K0[1, 1]))
+
+
+def camera_from_params(p, K0, dist0, layout: Layout):
+    """K and (k1, k2) from the dimensionless parameter vector `p` around `(K0, dist0)`.
+
+    Intrinsics move in units of the focal length (`fx = fx0 + f p_fx`), so all entries of `p`
+    are of similar size and LM's identity damping suits them.
+    """
+    f = _scale(K0)
+    K, i = K0, 0
+    for name in layout.intrinsics:
+        delta = f * p[i]
+        if name == "f":
+            K = K.at[0, 0].add(delta).at[1, 1].add(delta)
+        else:
+            index = {"fx": (0, 0), "fy": (1, 1), "skew": (0, 1), "u0": (0, 2), "v0": (1, 2)}[name]
+            K = K.at[index].add(delta)
+        i += 1
+    dist = dist0 + p[i : i + 2] if layout.distortion else dist0
+    return K, dist
+
+
+def named_jacobian(K0, layout: Layout):
+    """`∂(estimated PARAMETER_NAMES) / ∂p`, constant: `(len(layout.estimated), layout.size)`."""
+    f = _scale(K0)
+    rows = []
+    for name in layout.estimated:
+        row = jnp.zeros(layout.size, K0.dtype)
+        if name in ("k1", "k2"):
+            row = row.at[len(layout.intrinsics) + (name == "k2")].set(1.0)
+        else:
+            source = "f" if "f" in layout.intrinsics and name in ("fx", "fy") else name
+            row = row.at[layout.intrinsics.index(source)].set(f)
+        rows.append(row)
+    return jnp.stack(rows) if rows else jnp.zeros((0, layout.size), K0.dtype)
+
+
+# --- residuals -----------------------------------------------------------------------------
+
+
+def _normalised(points, K):
+    """Pixels to normalised (distorted) image coordinates through an upper-triangular K."""
+    y = (points[..., 1] - K[1, 2]) / K[1, 1]
+    x = (points[..., 0] - K[0, 2] - K[0, 1] * y) / K[0, 0]
+    return jnp.stack([x, y], axis=-1)
+
+
+class PointGeometry(NamedTuple):
+    """What the per-point residual needs that does not depend on the spheres."""
+
+    undistorted: Float[Array, "*b N 2"]
+    """Undistorted normalised coordinates of the points."""
+    grad_map: Float[Array, "*b N 2 2"]
+    """`M` with `∇_pixel = M ∇_undistorted`: `A⁻ᵀ J_D⁻ᵀ` (A = K[:2, :2], J_D = ∂x_d/∂x_u)."""
+    converged: Bool[Array, "*b N"]
+    """Whether undistortion converged at the point."""
+
+
+def point_geometry(points, K, dist) -> PointGeometry:
+    """Undistort the points and the map from undistorted to pixel gradients."""
+    undistorted, converged = undistort(_normalised(points, K), dist)
+    jd = distortion_jacobian(undistorted, dist)
+    # (J_Dᵀ)⁻¹ for 2 × 2, elementwise.
+    det = jd[..., 0, 0] * jd[..., 1, 1] - jd[..., 0, 1] * jd[..., 1, 0]
+    jd_inv_t = jnp.stack(
+        [
+            jnp.stack([jd[..., 1, 1], -jd[..., 1, 0]], axis=-1),
+            jnp.stack([-jd[..., 0, 1], jd[..., 0, 0]], axis=-1),
+        ],
+        axis=-2,
+    ) / det[..., None, None]
+    a_inv_t = inverse_intrinsics(K)[:2, :2].T
+    return PointGeometry(undistorted, a_inv_t @ jd_inv_t, converged)
+
+
+def point_residuals(q, geometry: PointGeometry, weight):
+    """Sampson distances in pixels of one sphere image's points to the image of sphere `q`.
+
+    `g = x̃ᵀ Q x̃` on undistorted normalised `x̃ = (x_u, 1)`, divided by the norm of its gradient
+    with respect to the observed pixel (first-order distance in the observed image).
+    """
+    Q = cone_matrix(q)
+    x, y = geometry.undistorted[:, 0], geometry.undistorted[:, 1]
+    qx = Q[0, 0] * x + Q[0, 1] * y + Q[0, 2]
+    qy = Q[0, 1] * x + Q[1, 1] * y + Q[1, 2]
+    qz = Q[0, 2] * x + Q[1, 2] * y + Q[2, 2]
+    g = x * qx + y * qy + qz
+    m = geometry.grad_map
+    gx = 2 * (m[:, 0, 0] * qx + m[:, 0, 1] * qy)
+    gy = 2 * (m[:, 1, 0] * qx + m[:, 1, 1] * qy)
+    return weight * safe_div(g, safe_sqrt(gx * gx + gy * gy))
+
+
+def _fit_frame_inverse(fit: EllipseFit):
+    return similarity(-fit.centroid * fit.scale, 1 / fit.scale)
+
+
+def statistics_residuals(q, K, fit: EllipseFit):
+    """Whitened difference, in pixels, between the predicted and the fitted ellipse of one
+    sphere image: `U (e_pred − e_fit) / scale`, `UᵀU` the fit's information."""
+    k_inv = inverse_intrinsics(K)
+    h_inv = _fit_frame_inverse(fit)
+    conic = h_inv.T @ (k_inv.T @ cone_matrix(q) @ k_inv) @ h_inv
+    return fit.sqrt_info @ (ellipse_from_matrix(conic) - fit.ellipse) / fit.scale
+
+
+# --- the refinement ------------------------------------------------------------------------
+
+
+class RefineData(NamedTuple):
+    """Per-rig inputs of the refinement (flattened over the M = V·S sphere images)."""
+
+    points: Float[Array, "M N 2"]
+    weight: Float[Array, "M N"]
+    usable: Bool[Array, " M"]
+    fits: EllipseFit
+    """Geometric ellipse fits (batched over M)."""
+    q0: Float[Array, "M 3"]
+    """Starting sphere centres in radius units (from the linear calibration)."""
+    K0: Float[Array, "3 3"]
+    dist0: Float[Array, "2"]
+
+
+class Refinement(NamedTuple):
+    K: Float[Array, "3 3"]
+    dist: Float[Array, "2"]
+    q: Float[Array, "M 3"]
+    """Sphere centres in radius units."""
+    cov: Float[Array, "n n"]
+    """Covariance of `layout.estimated`."""
+    converged: Bool[Array, ""]
+    undistorted_ok: Bool[Array, ""]
+    rms_px: Float[Array, ""]
+    steps: Float[Array, ""]
+
+
+def prepare(points, weight, usable, q0, K0, dist0) -> RefineData:
+    """Ellipse statistics of every sphere image (vmapped) for `refine`."""
+    fits = jax.vmap(fit_ellipse_geometric)(points, weight > 0)
+    q0 = jnp.where(usable[:, None], q0, jnp.array([0.0, 0.0, 10.0], K0.dtype))
+    return RefineData(points, weight, usable, fits, q0, K0, dist0)
+
+
+def _unpack(y, data: RefineData, layout: Layout):
+    """Camera and sphere centres from the parameter vector `[p_camera, δq_1, …, δq_M]`;
+    `q = q0 + |q0| δq` keeps every entry dimensionless and of similar size."""
+    K, dist = camera_from_params(y[: layout.size], data.K0, data.dist0, layout)
+    delta = y[layout.size :].reshape(-1, 3)
+    scale = jnp.sqrt(jnp.sum(data.q0**2, axis=-1, keepdims=True))
+    return K, dist, data.q0 + scale * delta, delta
+
+
+def residuals(y, data: RefineData, layout: Layout):
+    """All residuals of a rig in pixels: per sphere image, 5 whitened ellipse residuals (no
+    distortion) or one Sampson distance per point; then 3 that pin absent spheres' unused
+    parameters (zero for the others)."""
+    K, dist, q, delta = _unpack(y, data, layout)
+    usable = data.usable.astype(y.dtype)
+    if layout.distortion:
+        geometry = jax.vmap(point_geometry, in_axes=(0, None, None))(data.points, K, dist)
+        r = jax.vmap(point_residuals)(q, geometry, data.weight)
+    else:
+        r = jax.vmap(statistics_residuals, in_axes=(0, None, 0))(q, K, data.fits)
+    pin = (1 - usable)[:, None] * delta
+    return jnp.concatenate([(usable[:, None] * r).reshape(-1), pin.reshape(-1)])
+
+
+def refine(
+    data: RefineData,
+    layout: Layout,
+    *,
+    max_steps: int = 100,
+    rtol: float = 1e-6,
+    atol: float = 1e-7,
+) -> Refinement:
+    """Levenberg–Marquardt refinement of one rig from its linear start.
+
+    `optimistix.LevenbergMarquardt` over the camera parameters and every sphere centre, its
+    steps solved through the arrow-shaped normal equations (`ArrowCholesky`).
+
+    **Arguments:**
+
+    - `data`: from `prepare`.
+    - `layout`: the free camera parameters.
+    - `max_steps`: LM steps before giving up (NOT_CONVERGED).
+    - `rtol`, `atol`: optimistix's Cauchy termination on the dimensionless parameters (focal
+      units; 1e-7 is 1e-4 px at f = 1000, and the step before it was quadratically converged).
+      Tighter tolerances reach rounding level, where LM rejects steps at random and a vmapped
+      batch runs until its unluckiest rig stops.
+
+    **Returns:**
+
+    A `Refinement`; `cov` is σ̂² (JᵀJ)⁻¹ of `layout.estimated` with every sphere free,
+    σ̂² = SSR / (points − parameters).
+    """
+    dtype = data.K0.dtype
+    n_spheres = data.q0.shape[0]
+    fn = lambda y, args: residuals(y, data, layout)  # noqa: E731
+    y0 = jnp.zeros(layout.size + 3 * n_spheres, dtype)
+    solver = LevenbergMarquardt(rtol=rtol, atol=atol, n_global=layout.size)
+    sol = optx.least_squares(
+        fn, solver, y0, max_steps=max_steps, throw=False, adjoint=optx.ImplicitAdjoint()
+    )
+    y = sol.value
+    K, dist, q, _ = _unpack(y, data, layout)
+    r = fn(y, None)
+
+    used = jnp.sum(data.usable)
+    n_points = jnp.sum(data.weight * data.usable[:, None])
+    ssr = jnp.sum(r * r)
+    if not layout.distortion:
+        ssr = ssr + jnp.sum(jnp.where(data.usable, data.fits.ssr_px, 0.0))
+    dof = jnp.maximum(n_points - layout.size - 3 * used, 1.0)
+    sigma2 = ssr / dof
+    if layout.size:
+        # Marginal covariance of the camera parameters: the inverse Schur complement.
+        jac = jax.jacfwd(lambda y_: fn(y_, None))(y)
+        schur = ArrowCholesky(n_global=layout.size).init(lx.MatrixLinearOperator(jac), {})[-1]
+        eye = jnp.eye(layout.size, dtype=dtype)
+        cov_p = sigma2 * jax.vmap(cholesky_solve_unrolled, in_axes=(None, 0))(schur, eye)
+        g = named_jacobian(data.K0, layout)
+        cov = g @ cov_p @ g.T
+    else:
+        cov = jnp.zeros((0, 0), dtype)
+    if layout.distortion:
+        geometry = jax.vmap(point_geometry, in_axes=(0, None, None))(data.points, K, dist)
+        undistorted_ok = jnp.all(geometry.converged | (data.weight == 0))
+    else:
+        undistorted_ok = jnp.array(True)
+    rms = jnp.sqrt(ssr / jnp.maximum(n_points, 1.0))
+    converged = sol.result == optx.RESULTS.successful
+    return Refinement(K, dist, q, cov, converged, undistorted_ok, rms, sol.stats["num_steps"])

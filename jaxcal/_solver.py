@@ -1,0 +1,136 @@
+"""The Levenberg–Marquardt solver of the refinements: optimistix, with two pieces of our own.
+
+`ArrowCholesky`, a lineax solver for least-squares problems whose normal equations are
+arrow-shaped, and `RoundingAwareTrustRegion`, which accepts steps whose predicted gain is at
+rounding level so that the solve terminates instead of rejecting them forever.
+
+Bundle adjustment's structure: `g` global parameters followed by `M` blocks of `b` parameters,
+where each residual depends on the globals and at most one block. Then `JᵀJ` (plus LM's
+damping) is `[[U, W], [Wᵀ, V]]` with `V` block diagonal, and the step follows from the
+`g × g` Schur complement `U − W V⁻¹ Wᵀ`: O(M) small blocks instead of an `(g + bM)`-square
+factorisation. The small factorisations are unrolled elementwise (`jaxcal._small`), which is
+what XLA's CPU backend runs fast under `vmap`.
+"""
+
+from collections.abc import Callable
+from typing import Any
+
+import equinox as eqx
+import jax
+import jax.numpy as jnp
+import lineax as lx
+import optimistix as optx
+from jaxtyping import Array
+
+from ._small import cho_solve, cholesky_solve_unrolled, cholesky_unrolled
+
+
+class ArrowCholesky(lx.AbstractLinearSolver):
+    """Least-squares solve of `A x ≈ v` through arrow-shaped normal equations.
+
+    **Arguments:**
+
+    - `n_global`: number of leading global parameters `g`.
+    - `block`: size `b` of each per-block parameter group that follows.
+
+    The operator's input must be one flat vector of `g + bM` parameters. Only the blocks of
+    `AᵀA` that the structure allows to be non-zero are used.
+    """
+
+    n_global: int = eqx.field(static=True)
+    block: int = eqx.field(static=True, default=3)
+
+    def init(self, operator, options):
+        del options
+        in_struct = operator.in_structure()
+        if not (isinstance(in_struct, jax.ShapeDtypeStruct) and len(in_struct.shape) == 1):
+            raise ValueError("ArrowCholesky needs a flat vector of parameters")
+        matrix = operator.as_matrix()
+        g, b = self.n_global, self.block
+        n = matrix.shape[1]
+        m_blocks = (n - g) // b
+        a_g = matrix[:, :g]
+        a_s = matrix[:, g:].reshape(matrix.shape[0], m_blocks, b)
+        u = a_g.T @ a_g
+        w = jnp.einsum("rg,rmb->mgb", a_g, a_s)
+        v = jnp.einsum("rma,rmb->mab", a_s, a_s)
+        v_chol = jax.vmap(cholesky_unrolled)(v)
+        # V⁻¹ Wᵀ for every block, then the Schur complement.
+        # (M, g, b): row k of block m is V_m⁻¹ applied to column k of W_mᵀ, i.e. (W V⁻¹)_m.
+        v_inv_wt = jax.vmap(lambda lo, wm: jax.vmap(lambda c: cho_solve(lo, c))(wm))(v_chol, w)
+        schur = u - jnp.einsum("mgb,mhb->gh", w, v_inv_wt)
+        return matrix, w, v_chol, v_inv_wt, schur
+
+    def compute(self, state, vector, options: dict[str, Any]):
+        del options
+        matrix, w, v_chol, v_inv_wt, schur = state
+        flat = jnp.concatenate([leaf.reshape(-1) for leaf in jax.tree_util.tree_leaves(vector)])
+        rhs = matrix.T @ flat
+        g, b = self.n_global, self.block
+        rhs_g, rhs_s = rhs[:g], rhs[g:].reshape(-1, b)
+        v_inv_rhs = jax.vmap(cho_solve)(v_chol, rhs_s)
+        x_g = cholesky_solve_unrolled(schur, rhs_g - jnp.einsum("mgb,mb->g", w, v_inv_rhs))
+        x_s = v_inv_rhs - jnp.einsum("mgb,g->mb", v_inv_wt, x_g)
+        solution = jnp.concatenate([x_g, x_s.reshape(-1)])
+        return solution, lx.RESULTS.successful, {}
+
+    def transpose(self, state, options):
+        raise NotImplementedError("ArrowCholesky solves Levenberg–Marquardt steps only")
+
+    def conj(self, state, options):
+        return state, options
+
+    def assume_full_rank(self):
+        return True
+
+
+class RoundingAwareTrustRegion(optx.ClassicalTrustRegion):
+    """optimistix's classical trust region, except that a step whose predicted reduction is at
+    rounding level is accepted (and the step size kept).
+
+    At a minimum the true reduction of such a step is rounding noise, so the classical ratio
+    test rejects it, shrinks the step and repeats until `max_steps`: the termination test only
+    runs on accepted steps. Under `vmap` a batch then runs until its unluckiest rig stops.
+    """
+
+    def step(self, first_step, y, y_eval, f_info, f_eval_info, state):
+        step_size, accept, result, new_state = super().step(
+            first_step, y, y_eval, f_info, f_eval_info, state
+        )
+        y_diff = jax.tree_util.tree_map(lambda a, b: a - b, y_eval, y)
+        predicted = self.predict_reduction(y_diff, f_info)
+        f_min = f_info.as_min()
+        eps = jnp.finfo(jnp.result_type(f_min)).eps
+        negligible = -predicted <= 64 * eps * jnp.abs(f_min)
+        keep = type(new_state)(step_size=jnp.where(negligible, state.step_size, step_size))
+        return keep.step_size, accept | negligible, result, keep
+
+
+def _quiet(**kwargs):
+    del kwargs
+
+
+class LevenbergMarquardt(optx.AbstractGaussNewton):
+    """Levenberg–Marquardt as `optimistix.LevenbergMarquardt` (damped Newton descent, classical
+    trust region), with the arrow-structured step solve and the rounding-aware trust region.
+
+    **Arguments:**
+
+    - `rtol`, `atol`: Cauchy termination tolerances.
+    - `n_global`: the number of leading global parameters (the rest are blocks of 3).
+    """
+
+    rtol: float
+    atol: float
+    norm: Callable[[Array], Array]
+    descent: optx.DampedNewtonDescent
+    search: RoundingAwareTrustRegion
+    verbose: Callable[..., None]
+
+    def __init__(self, rtol: float, atol: float, n_global: int):
+        self.rtol = rtol
+        self.atol = atol
+        self.norm = optx.max_norm
+        self.descent = optx.DampedNewtonDescent(linear_solver=ArrowCholesky(n_global=n_global))
+        self.search = RoundingAwareTrustRegion()
+        self.verbose = _quiet
