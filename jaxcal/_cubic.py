@@ -5,6 +5,7 @@ Solving it through the characteristic cubic keeps every step elementwise (fast u
 portable to any device) and differentiable; `jnp.linalg.eig` has neither property.
 """
 
+import jax
 import jax.numpy as jnp
 from jaxtyping import Array, Bool, Float
 
@@ -67,8 +68,9 @@ def cubic_real_roots(
     A pair `(roots, three_real)`. Where the cubic has three real roots (non-negative
     discriminant) they are returned in ascending order and `three_real` is True. Otherwise the
     single real root is returned three times and `three_real` is False. Each root is polished by
-    two Newton steps on the original cubic. Finite, with finite gradients, for every input with
-    `c3 ≠ 0`.
+    two Newton steps on the original cubic; the derivative is that of the exact root (implicit
+    function theorem), zero at repeated roots. Finite, with finite gradients, for every input
+    with `c3 ≠ 0`.
     """
     c0, c1, c2, c3 = (coeffs[..., i] for i in range(4))
     a, b, c = c2 / c3, c1 / c3, c0 / c3
@@ -97,16 +99,22 @@ def cubic_real_roots(
     cardano = jnp.where(u == 0, 0.0, u_safe - p / (3 * u_safe))
 
     t = jnp.where(three_real[..., None], trig, cardano[..., None])
-    x = t - a[..., None] / 3
+    x = jax.lax.stop_gradient(t - a[..., None] / 3)
+    c = [jax.lax.stop_gradient(ci)[..., None] for ci in (c0, c1, c2, c3)]
+
+    def value_and_slope(x, c):
+        value = ((c[3] * x + c[2]) * x + c[1]) * x + c[0]
+        slope = (3 * c[3] * x + 2 * c[2]) * x + c[1]
+        return value, slope
+
     for _ in range(2):
-        f = ((c3[..., None] * x + c2[..., None]) * x + c1[..., None]) * x + c0[..., None]
-        df = (3 * c3[..., None] * x + 2 * c2[..., None]) * x + c1[..., None]
-        df_safe = jnp.where(df == 0, 1.0, df)
-        step = jnp.where(df == 0, 0.0, f / df_safe)
-        # A Newton step from a double root can jump to the other branch: accept only if it helps.
-        x_new = x - step
-        f_new = ((c3[..., None] * x_new + c2[..., None]) * x_new + c1[..., None]) * x_new + c0[
-            ..., None
-        ]
-        x = jnp.where(jnp.abs(f_new) < jnp.abs(f), x_new, x)
+        f, df = value_and_slope(x, c)
+        x_new = x - jnp.where(df == 0, 0.0, f / jnp.where(df == 0, 1.0, df))
+        # Near a double root a Newton step can jump to the other branch: keep it only if it helps.
+        x = jnp.where(jnp.abs(value_and_slope(x_new, c)[0]) < jnp.abs(f), x_new, x)
+    # A last Newton step carries the derivative: at a root it is the implicit-function
+    # derivative −(∂p/∂c) / p'(x), whatever branch choices were made above (zero at double roots).
+    f, df = value_and_slope(x, [ci[..., None] for ci in (c0, c1, c2, c3)])
+    df = jax.lax.stop_gradient(df)
+    x = x - jnp.where(df == 0, 0.0, f / jnp.where(df == 0, 1.0, df))
     return x, three_real

@@ -9,13 +9,37 @@ sphere centres (DESIGN, "Pencils and vanishing points"). Everything here is clos
 import jax.numpy as jnp
 from jaxtyping import Array, Bool, Float
 
+from ._conic import normalize_conic
 from ._cubic import adjugate3, cubic_real_roots, det3, null_vector3, pencil_cubic
+from ._safe import normalize, safe_div, safe_sqrt
 
 
 def _unit_determinant(conic: Float[Array, "3 3"]) -> Float[Array, "3 3"]:
     """Scale a conic to determinant 1, which balances the pencil's cubic."""
     det = det3(conic)
     return conic / jnp.cbrt(jnp.where(det == 0, 1.0, det))
+
+
+def _pair_frame_inverse(conic_a, conic_b):
+    """`T⁻¹` of the similarity `x_n = s (x − m)` to a frame where both ellipses are of unit
+    size around the origin (m their midpoint, 1/s their mean size): the pencil's cubic is then
+    well conditioned in float32 too, for nested or distant images alike."""
+
+    def centre_and_size(conic):
+        conic = normalize_conic(conic)
+        pole = adjugate3(conic)[:, 2]
+        centre = pole[:2] / pole[2]
+        m = jnp.append(centre, 1.0)
+        det_a = conic[0, 0] * conic[1, 1] - conic[0, 1] ** 2
+        return centre, safe_sqrt(safe_div(m @ conic @ m, safe_sqrt(det_a)))
+
+    ca, ra = centre_and_size(conic_a)
+    cb, rb = centre_and_size(conic_b)
+    size = safe_sqrt(ra * rb)
+    size = jnp.where(size > 0, size, 1.0)
+    mid = (ca + cb) / 2
+    zero, one = jnp.zeros_like(size), jnp.ones_like(size)
+    return jnp.array([[size, zero, mid[0]], [zero, size, mid[1]], [zero, zero, one]])
 
 
 def line_pair_score(member: Float[Array, "*batch 3 3"]) -> Float[Array, " *batch"]:
@@ -61,12 +85,14 @@ def vanishing_point(
     `(v, valid)`: the unit homogeneous vanishing point, and False where the pair is ambiguous
     (four crossings) or degenerate (non-finite).
     """
-    a, b = _unit_determinant(conic_a), _unit_determinant(conic_b)
+    frame_inv = _pair_frame_inverse(conic_a, conic_b)
+    a = _unit_determinant(frame_inv.T @ conic_a @ frame_inv)
+    b = _unit_determinant(frame_inv.T @ conic_b @ frame_inv)
     lambdas, three_real = cubic_real_roots(pencil_cubic(a, b))
-    members = a - lambdas[:, None, None] * b
+    members = a[None] - lambdas[:, None, None] * b[None]
     scores = line_pair_score(members)
     best = jnp.argmax(scores)
-    v = null_vector3(members[best])
+    v = normalize(frame_inv @ null_vector3(members[best]))
     real_pairs = jnp.sum(scores > 0)
     valid = (~three_real | (real_pairs == 1)) & jnp.all(jnp.isfinite(v)) & (scores[best] > 0)
     return v, valid

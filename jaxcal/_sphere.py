@@ -100,6 +100,6 @@ def contour_points(
     e1 = jnp.array([1.0, 0.0, 0.0], dtype=centre.dtype) - axis[0] * axis
     e1 = e1 / jnp.sqrt(e1 @ e1)
     e2 = jnp.cross(axis, e1)
-    return circle_centre + circle_radius * (
-        jnp.cos(angles)[:, None] * e1 + jnp.sin(angles)[:, None] * e2
+    return circle_centre[None] + circle_radius * (
+        jnp.cos(angles)[:, None] * e1[None] + jnp.sin(angles)[:, None] * e2[None]
     )
