@@ -28,7 +28,17 @@ from ._conic import (
 )
 from ._safe import safe_sqrt
 from ._linear import intrinsics_from_omega, linear_constraints, omega_basis, solve_omega
-from ._sphere import centre_from_conic, sphere_conic
+from ._refine import (
+    PARAMETER_NAMES,
+    UNDETERMINED_RELATIVE_STD,
+    Layout,
+    init_distortion,
+    point_geometry,
+    point_residuals,
+    prepare,
+)
+from ._refine import refine as refine_rig
+from ._sphere import centre_from_conic
 from ._status import SPHERE_FAULTS, Status
 
 MIN_POINTS = 5
@@ -57,6 +67,17 @@ class Calibration(eqx.Module):
     """`Status` of every sphere image: OK, ABSENT, or the fault that left it out."""
     conics: Float[Array, "*B V S 3 3"]
     """The conic fitted to each sphere image, normalised, in pixels."""
+    std: dict[str, Float[Array, " *B"]]
+    """1-σ standard deviations of the estimated parameters among "fx", "fy", "skew", "u0",
+    "v0", "k1", "k2" (pixels; k1, k2 dimensionless), from σ̂² (JᵀJ)⁻¹ with σ̂² from the
+    residuals; empty without refinement."""
+    cov: Float[Array, "*B n n"]
+    """Their covariance, in that order; `(0, 0)` without refinement."""
+
+    @property
+    def parameter_names(self) -> tuple[str, ...]:
+        """The names of `cov`'s rows, in order."""
+        return tuple(n for n in PARAMETER_NAMES if n in self.std)
 
 
 def _rig_frame(moments: ContourMoments, usable, principal_point):
@@ -71,7 +92,7 @@ def _rig_frame(moments: ContourMoments, usable, principal_point):
     centroid = jnp.sum(count[..., None] * moments.centroid, axis=(0, 1)) / total
     origin = centroid if principal_point is None else principal_point
     spread2 = moments.central[..., 2] + moments.central[..., 4]  # Σ x² + Σ y², centred
-    offset2 = jnp.sum((moments.centroid - origin) ** 2, axis=-1)
+    offset2 = jnp.sum((moments.centroid - origin[None, None]) ** 2, axis=-1)
     spread = jnp.sum(jnp.where(usable, spread2 + count * offset2, 0.0)) / total
     return similarity(origin, jnp.sqrt(2.0) / safe_sqrt(spread))
 
@@ -101,6 +122,18 @@ def _enforce_constraints(K, constraints, principal_point):
     return K
 
 
+def _collinear(moments: ContourMoments):
+    """Whether a contour's points lie on a line (or coincide): their 2 × 2 scatter is singular.
+
+    The direct fit of collinear points is a degenerate conic that can pass for an ellipse.
+    """
+    c20, c11, c02 = moments.central[..., 2], moments.central[..., 3], moments.central[..., 4]
+    det = c20 * c02 - c11 * c11
+    trace = c20 + c02
+    tol = jnp.maximum(1e-6, 100 * jnp.finfo(c20.dtype).eps)
+    return det <= tol * trace * trace
+
+
 def _sphere_status(points, mask):
     """Per sphere image: which points are used, and its `Status` before fitting."""
     finite = jnp.all(jnp.isfinite(points), axis=-1)
@@ -119,12 +152,15 @@ def calibrate_rig(
     mask: Bool[Array, "V S N"],
     principal_point: Float[Array, "2"] | None = None,
     radii: Float[Array, " S"] | None = None,
+    K: Float[Array, "3 3"] | None = None,
     *,
     method: str = "icp",
     planes: str = "all",
     constraints: tuple[str, ...] = (),
+    refine: bool = False,
+    distortion: bool = False,
 ) -> Calibration:
-    """Linear calibration of one rig as a pure, jittable, vmappable function. Never raises on data.
+    """Calibration of one rig as a pure, jittable, vmappable function. Never raises on data.
 
     Arguments as for `calibrate`; `mask` is required. Returns a `Calibration` whose `status` is
     an int array.
@@ -134,78 +170,126 @@ def calibrate_rig(
     pts = jnp.where(use[..., None], points, 0.0)
     moments = jax.vmap(jax.vmap(contour_moments))(pts, use)
     conics = jax.vmap(jax.vmap(fit_conic_from_moments))(moments)
-    ellipse = jax.vmap(jax.vmap(is_ellipse))(conics)
+    ellipse = jax.vmap(jax.vmap(is_ellipse))(conics) & ~_collinear(moments)
     status = jnp.where((status == Status.OK) & ~ellipse, Status.NOT_AN_ELLIPSE, status)
     usable = status == Status.OK
     use = use & usable[..., None]
     placeholder = jnp.diag(jnp.array([-1.0, -1.0, 1.0], dtype)) / jnp.sqrt(3.0).astype(dtype)
     conics = jnp.where(usable[..., None, None], conics, placeholder)
-
     pp = None if principal_point is None else jnp.asarray(principal_point, dtype)
+    fixed_K = K is not None
+    if K is None:
+        K, rig_status = _linear_intrinsics(moments, conics, usable, pp, method, planes, constraints)
+    else:
+        K = jnp.asarray(K, dtype)
+        enough = jnp.sum(usable) >= 1
+        rig_status = jnp.where(enough, Status.OK, Status.TOO_FEW_SPHERES)
+    for fault in reversed(SPHERE_FAULTS):
+        rig_status = jnp.where(jnp.any(status == fault), fault, rig_status)
+    calibrated = rig_status == Status.OK
+
+    r = jnp.ones(points.shape[1], dtype) if radii is None else jnp.asarray(radii, dtype)
+    radius = jnp.broadcast_to(r[None, :], status.shape)
+    q = jax.vmap(jax.vmap(centre_from_conic, in_axes=(0, None)), in_axes=(0, None))(conics, K)
+    good = usable & calibrated & jnp.all(jnp.isfinite(q), axis=-1)
+    q = jnp.where(good[..., None], q, jnp.array([0.0, 0.0, 10.0], dtype))
+    dist = jnp.zeros(2, dtype)
+    std, cov = {}, jnp.zeros((0, 0), dtype)
+
+    if distortion or refine:
+        n_views, n_spheres, n_points = points.shape[:3]
+        m = n_views * n_spheres
+        flat_points = pts.reshape(m, n_points, 2)
+        weight = use.reshape(m, n_points).astype(dtype)
+        flat_good = good.reshape(m)
+        if distortion:
+            dist, dist_ok = init_distortion(flat_points, weight, flat_good, K)
+        if refine:
+            layout = Layout.make(constraints, pp is not None, fixed_K, distortion)
+            data = prepare(flat_points, weight, flat_good, q.reshape(m, 3), K, dist)
+            result = refine_rig(data, layout)
+            ok = calibrated & result.converged & jnp.all(jnp.isfinite(result.K))
+            K = jnp.where(ok, result.K, K)
+            dist = jnp.where(ok, result.dist, dist)
+            q = jnp.where(ok, result.q.reshape(q.shape), q)
+            cov = jnp.where(ok, result.cov, 0.0)
+            std = {name: jnp.sqrt(cov[i, i]) for i, name in enumerate(layout.estimated)}
+            rig_status = jnp.where(
+                calibrated & ~(result.converged & result.undistorted_ok),
+                Status.NOT_CONVERGED,
+                rig_status,
+            )
+            rig_status = jnp.where(
+                (rig_status == Status.OK) & _undetermined(K, std), Status.UNDETERMINED, rig_status
+            )
+        else:
+            rig_status = jnp.where(calibrated & ~dist_ok, Status.NOT_CONVERGED, rig_status)
+
+    centres = jnp.where(good[..., None], q * radius[..., None], 0.0)
+    rms = _rms_px(q, pts, use & good[..., None], K, dist)
+    return Calibration(
+        K=K,
+        dist=dist,
+        centres=centres,
+        status=rig_status,
+        rms_px=rms,
+        sphere_status=status,
+        conics=conics,
+        std=std,
+        cov=cov,
+    )
+
+
+def _linear_intrinsics(moments, conics, usable, pp, method, planes, constraints):
+    """K by the linear ICP / OVP method in the rig's normalised frame, and its status."""
+    dtype = conics.dtype
     frame = _rig_frame(moments, usable, pp)
     frame_inv = _similarity_inverse(frame)
     conics_n = jax.vmap(jax.vmap(normalize_conic))(frame_inv.T @ conics @ frame_inv)
-
     basis = jnp.asarray(omega_basis(constraints, pp is not None), dtype)
     rows, weights, n_planes = linear_constraints(conics_n, usable, method, planes)
     omega, determined = solve_omega(rows, weights, basis)
     K_n, definite = intrinsics_from_omega(omega)
     K = frame_inv @ K_n
     K = _enforce_constraints(K / K[2, 2], constraints, pp)
+    status = jnp.array(Status.OK)
+    status = jnp.where(~definite, Status.NOT_POSITIVE_DEFINITE, status)
+    status = jnp.where(~determined, Status.DEGENERATE_CONFIGURATION, status)
+    status = jnp.where(2 * n_planes < basis.shape[1] - 1, Status.TOO_FEW_SPHERES, status)
+    return K, status
 
-    rig_status = jnp.array(Status.OK)
-    rig_status = jnp.where(~definite, Status.NOT_POSITIVE_DEFINITE, rig_status)
-    rig_status = jnp.where(~determined, Status.DEGENERATE_CONFIGURATION, rig_status)
-    rig_status = jnp.where(2 * n_planes < basis.shape[1] - 1, Status.TOO_FEW_SPHERES, rig_status)
-    for fault in reversed(SPHERE_FAULTS):
-        rig_status = jnp.where(jnp.any(status == fault), fault, rig_status)
-    calibrated = definite & determined
 
-    r = jnp.ones(points.shape[1], dtype) if radii is None else jnp.asarray(radii, dtype)
-    radius = jnp.broadcast_to(r, status.shape)
-    centres = jax.vmap(jax.vmap(centre_from_conic, in_axes=(0, None, 0)), in_axes=(0, None, 0))(
-        conics, K, radius
-    )
-    good = usable & calibrated & jnp.all(jnp.isfinite(centres), axis=-1)
-    centres = jnp.where(good[..., None], centres, 0.0)
-    predicted = jax.vmap(jax.vmap(sphere_conic, in_axes=(0, 0, None)), in_axes=(0, 0, None))(
-        jnp.where(good[..., None], centres, jnp.array([0.0, 0.0, 10.0], dtype)), radius, K
-    )
-    residual = jax.vmap(jax.vmap(sampson_distance))(predicted, pts)
-    weight = (use & good[..., None]).astype(dtype)
+def _rms_px(q, points, use, K, dist):
+    """RMS Sampson distance in pixels of the used points to the predicted sphere images."""
+    v, s_, n = points.shape[:3]
+    geometry = jax.vmap(point_geometry, in_axes=(0, None, None))(points.reshape(v * s_, n, 2), K, dist)
+    weight = use.reshape(v * s_, n).astype(points.dtype)
+    residual = jax.vmap(point_residuals)(q.reshape(v * s_, 3), geometry, weight)
     count = jnp.sum(weight)
-    rms = jnp.sqrt(jnp.sum(weight * residual**2) / jnp.maximum(count, 1.0))
-    rms = jnp.where(jnp.isfinite(rms) & (count > 0), rms, 0.0)
-    return Calibration(
-        K=K,
-        dist=jnp.zeros(2, dtype),
-        centres=centres,
-        status=rig_status,
-        rms_px=rms,
-        sphere_status=status,
-        conics=conics,
-    )
+    rms = jnp.sqrt(jnp.sum(residual**2) / jnp.maximum(count, 1.0))
+    return jnp.where(jnp.isfinite(rms) & (count > 0), rms, 0.0)
 
 
-_STATIC = ("method", "planes", "constraints")
+def _undetermined(K, std):
+    """Whether a focal length's relative standard deviation exceeds the threshold."""
+    flags = [std[n] > UNDETERMINED_RELATIVE_STD * K[i, i] for i, n in ((0, "fx"), (1, "fy")) if n in std]
+    return jnp.any(jnp.stack(flags)) if flags else jnp.array(False)
+
+_STATIC = ("method", "planes", "constraints", "refine", "distortion")
 
 
 @functools.partial(jax.jit, static_argnames=_STATIC)
-def _calibrate_one(points, mask, principal_point, radii, method, planes, constraints):
-    return calibrate_rig(
-        points, mask, principal_point, radii, method=method, planes=planes, constraints=constraints
-    )
+def _calibrate_one(points, mask, principal_point, radii, K, **options):
+    return calibrate_rig(points, mask, principal_point, radii, K, **options)
 
 
-@functools.partial(jax.jit, static_argnames=_STATIC + ("pp_axis", "radii_axis"))
-def _calibrate_many(
-    points, mask, principal_point, radii, method, planes, constraints, pp_axis, radii_axis
-):
-    rig = functools.partial(calibrate_rig, method=method, planes=planes, constraints=constraints)
-    return jax.vmap(rig, in_axes=(0, 0, pp_axis, radii_axis))(points, mask, principal_point, radii)
+@functools.partial(jax.jit, static_argnames=_STATIC + ("axes",))
+def _calibrate_many(points, mask, principal_point, radii, K, axes, **options):
+    rig = functools.partial(calibrate_rig, **options)
+    return jax.vmap(rig, in_axes=(0, 0) + axes)(points, mask, principal_point, radii, K)
 
 
-def _check_options(method, planes, constraints, refine, distortion):
+def _check_options(method, planes, constraints):
     if method not in ("icp", "ovp"):
         raise ValueError(f"method must be 'icp' or 'ovp', got {method!r}")
     if planes not in ("all", "first"):
@@ -214,12 +298,37 @@ def _check_options(method, planes, constraints, refine, distortion):
         constraints = (constraints,)
     constraints = tuple(sorted(set(constraints)))
     omega_basis(constraints, False)  # validates the names
-    if refine or distortion:
-        raise NotImplementedError(
-            "refine=True and distortion=True need the Levenberg–Marquardt refinement, which is "
-            "not in this version of jaxcal yet; use the linear calibration (the defaults)"
-        )
     return constraints
+
+
+def _as_extra(value, name, shape, dtype, batch_size):
+    """Validate an optional per-rig input (`principal_point`, `radii`, `K`): returns the array
+    and its vmap axis (0 when given per rig, None when shared)."""
+    if value is None:
+        return None, None
+    arr = jnp.asarray(value, dtype)
+    if arr.shape == shape:
+        return arr, None
+    if batch_size is not None and arr.shape == (batch_size, *shape):
+        return arr, 0
+    want = f"{shape}" + (f" or {(batch_size, *shape)}" if batch_size is not None else "")
+    raise ValueError(f"{name} must have shape {want}, got {tuple(arr.shape)}")
+
+
+def _check_extras(pts, principal_point, radii, K, batch: bool):
+    dtype = pts.dtype
+    n_spheres = pts.shape[-3]
+    batch_size = pts.shape[0] if batch else None
+    pp = _as_extra(principal_point, "principal_point", (2,), dtype, batch_size)
+    r = _as_extra(radii, "radii", (n_spheres,), dtype, batch_size)
+    k = _as_extra(K, "K", (3, 3), dtype, batch_size)
+    if r[0] is not None and not bool(jnp.all(r[0] > 0)):
+        raise ValueError("radii must be positive")
+    if k[0] is not None:
+        upper = bool(jnp.all(k[0][..., 1, 0] == 0) & jnp.all(k[0][..., 2, :2] == 0))
+        if not upper or not bool(jnp.all(k[0][..., 2, 2] == 1)):
+            raise ValueError("K must be upper triangular with K[2, 2] == 1")
+    return pp, r, k
 
 
 def _as_points(points, mask, batch: bool):
@@ -297,6 +406,7 @@ def calibrate(
     radii: Float[Array, " S"] | Sequence[float] | None = None,
     constraints: Sequence[str] = (),
     principal_point: tuple[float, float] | None = None,
+    K: Float[Array, "3 3"] | None = None,
 ) -> Calibration:
     """Calibrate one camera from the contours of sphere images.
 
@@ -309,38 +419,58 @@ def calibrate(
       each of `V` views. Pad ragged contours and mark the padding in `mask`.
     - `mask`: `(V, S, N)` bool, True for valid points; a sphere image whose mask is all False is
       absent. None: every point valid.
-    - `method`: `"icp"` (imaged circular points) or `"ovp"` (orthogonal vanishing points).
+    - `method`: `"icp"` (imaged circular points) or `"ovp"` (orthogonal vanishing points), the
+      linear start.
     - `planes`: `"all"` (every sphere image's support plane and all pairs, the default) or
       `"first"` (the paper's algorithm: sphere 1 of each view and the pairs (1, 2), (1, 3)).
-    - `refine`, `distortion`: Levenberg–Marquardt refinement and radial distortion; not yet
-      available (raise `NotImplementedError`).
+    - `refine`: Levenberg–Marquardt refinement of K (within the constraints), the distortion
+      and every sphere centre on the pixel residual, with `std` and `cov`.
+    - `distortion`: estimate radial distortion k1, k2 (OpenCV's model): the cone-angle start,
+      then, with `refine`, the joint refinement.
     - `radii`: `(S,)` sphere radii, for `centres` in their units; None: radius units.
     - `constraints`: any of `"zero_skew"`, `"unit_aspect"` (which implies zero skew).
     - `principal_point`: `(u0, v0)` in pixels when known.
+    - `K`: known intrinsics `(3, 3)`, held fixed while distortion and centres are estimated.
 
     **Returns:**
 
-    A `Calibration` with `status == Status.OK`.
+    A `Calibration` whose `status` is `Status.OK`, or `Status.UNDETERMINED` (with a warning
+    naming the parameter) when the data do not determine a focal length.
 
     **Raises:**
 
     `ValueError` naming the cause (and the view and sphere image) for malformed input and for
-    every failure status.
+    every other failure status.
     """
-    constraints = _check_options(method, planes, constraints, refine, distortion)
+    constraints = _check_options(method, planes, constraints)
     pts, m = _as_points(points, mask, batch=False)
-    dtype = pts.dtype
-    pp = None if principal_point is None else jnp.asarray(principal_point, dtype).reshape(2)
-    r = None
-    if radii is not None:
-        r = jnp.asarray(radii, dtype).reshape(-1)
-        if r.shape != (pts.shape[1],):
-            raise ValueError(f"radii must have shape ({pts.shape[1]},), got {r.shape}")
-        if not bool(jnp.all(r > 0)):
-            raise ValueError("radii must be positive")
-    cal = _calibrate_one(pts, m, pp, r, method, planes, constraints)
+    (pp, _), (r, _), (k, _) = _check_extras(pts, principal_point, radii, K, batch=False)
+    cal = _calibrate_one(
+        pts, m, pp, r, k, method=method, planes=planes, constraints=constraints, refine=refine,
+        distortion=distortion,
+    )
     _raise_for_status(cal, planes)
-    return eqx.tree_at(lambda c: c.status, cal, Status(int(cal.status)))
+    cal = eqx.tree_at(lambda c: c.status, cal, Status(int(cal.status)))
+    if cal.status == Status.UNDETERMINED:
+        warnings.warn(_undetermined_message(cal), stacklevel=2)
+    return cal
+
+
+def _undetermined_message(cal: Calibration) -> str:
+    parts = []
+    for i, name in ((0, "fx"), (1, "fy")):
+        if name in cal.std:
+            rel = float(cal.std[name]) / float(cal.K[i, i])
+            if rel > UNDETERMINED_RELATIVE_STD:
+                parts.append(f"{name} = {float(cal.K[i, i]):.1f} ± {float(cal.std[name]):.1f} px "
+                             f"({100 * rel:.0f} %)")
+    return (
+        "UNDETERMINED: the sphere contours do not determine the focal length: "
+        + ", ".join(parts)
+        + ". Radial distortion mimics the only focal information in sphere images; fix it with "
+        "a known K or focal length (K=...), a known principal point, several cameras seeing the "
+        "same spheres, or more and larger sphere images spread to the image corners."
+    )
 
 
 def calibrate_batch(
@@ -354,22 +484,19 @@ def calibrate_batch(
     radii: Float[Array, "*B S"] | None = None,
     constraints: Sequence[str] = (),
     principal_point: Float[Array, "*B 2"] | None = None,
+    K: Float[Array, "*B 3 3"] | None = None,
 ) -> Calibration:
     """Calibrate `B` rigs at once: `calibrate` mapped over a leading rig axis, jitted.
 
     Never raises for a bad rig: each rig's outcome is in `status` (an int array, `Status`
     values) with finite outputs, and a bad rig does not change the results of the others.
-    `radii` and `principal_point` are shared by all rigs, or given per rig with a leading `B`.
+    `radii`, `principal_point` and `K` are shared by all rigs, or given per rig with a leading
+    `B`. Malformed arguments (shapes, dtypes, option names) still raise `ValueError`.
     """
-    constraints = _check_options(method, planes, constraints, refine, distortion)
+    constraints = _check_options(method, planes, constraints)
     pts, m = _as_points(points, mask, batch=True)
-    dtype = pts.dtype
-    pp, pp_axis = None, None
-    if principal_point is not None:
-        pp = jnp.asarray(principal_point, dtype)
-        pp_axis = 0 if pp.ndim == 2 else None
-    r, r_axis = None, None
-    if radii is not None:
-        r = jnp.asarray(radii, dtype)
-        r_axis = 0 if r.ndim == 2 else None
-    return _calibrate_many(pts, m, pp, r, method, planes, constraints, pp_axis, r_axis)
+    (pp, pp_axis), (r, r_axis), (k, k_axis) = _check_extras(pts, principal_point, radii, K, True)
+    return _calibrate_many(
+        pts, m, pp, r, k, (pp_axis, r_axis, k_axis), method=method, planes=planes,
+        constraints=constraints, refine=refine, distortion=distortion,
+    )

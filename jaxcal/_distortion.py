@@ -10,6 +10,11 @@ import jax.numpy as jnp
 from jaxtyping import Array, Bool, Float
 
 
+def to_pixels(normalised: Float[Array, "*batch 2"], K: Float[Array, "3 3"]) -> Float[Array, "*batch 2"]:
+    """Pixels `K (x, 1)` of normalised image coordinates."""
+    return normalised @ K[:2, :2].T + jnp.broadcast_to(K[:2, 2], normalised.shape)
+
+
 def distort(normalised: Float[Array, "*batch 2"], dist: Float[Array, "2"]) -> Float[Array, "*batch 2"]:
     """Apply radial distortion to normalised image coordinates."""
     r2 = jnp.sum(normalised**2, axis=-1, keepdims=True)
@@ -23,7 +28,7 @@ def project(
     normalised = points[..., :2] / points[..., 2:3]
     if dist is not None:
         normalised = distort(normalised, dist)
-    return normalised @ K[:2, :2].T + K[:2, 2]
+    return to_pixels(normalised, K)
 
 
 def _radial_residual(rho, r_d, dist):

@@ -119,12 +119,12 @@ def vanishing_lines_all(
     incidence = np.zeros((m, len(pairs)))
     incidence[pairs[:, 0], np.arange(len(pairs))] = 1
     incidence[pairs[:, 1], np.arange(len(pairs))] = 1
-    weights = jnp.asarray(incidence, conics.dtype) * pair_ok.astype(conics.dtype)
+    weights = jnp.asarray(incidence, conics.dtype) * pair_ok[None, :].astype(conics.dtype)
     scatter = jnp.einsum("mp,pi,pj->mij", weights, vps, vps)
     evals, evecs = jnp.linalg.eigh(scatter)
     lines = evecs[..., 0]
     # Two distinct points: the middle eigenvalue must stand clear of the smallest.
-    tol = 1e3 * jnp.finfo(conics.dtype).eps
+    tol = 10 * jnp.finfo(conics.dtype).eps
     ok = valid & (jnp.sum(weights, axis=1) >= 2) & (evals[:, 1] > tol * evals[:, 2])
     return lines, ok
 
@@ -159,13 +159,17 @@ def icp_rows(
 
     **Returns:**
 
-    `(rows, ok)`, each row of unit norm; not ok where the line meets the conic in real points
+    `(rows, ok)`, the pair of unit norm together; not ok where the line meets the conic in real points
     (possible only under heavy noise).
     """
     real, imag, is_real = intersect_line_conic(line, conic)
     re, im = real[0], imag[0]
-    rows = jnp.stack([omega_row(re, re) - omega_row(im, im), omega_row(re, im)])
-    return normalize(rows), ~is_real
+    rows = jnp.stack([omega_row(re, re) - omega_row(im, im), 2 * omega_row(re, im)])
+    # The pair is the real and imaginary part of one complex row, which a change of I's
+    # arbitrary complex scale rotates: normalise them together (by the complex row's norm), so
+    # that the least-squares weighting does not depend on that scale.
+    norm = jnp.sqrt(jnp.sum(rows**2))
+    return rows / jnp.where(norm > 0, norm, 1.0), ~is_real
 
 
 def conjugate_point(
@@ -208,15 +212,16 @@ def solve_omega(
 
     `(omega, determined)`; not determined where fewer than `k − 1` independent rows remain.
     """
-    reduced = rows @ basis
-    reduced = weights[:, None] * normalize(reduced)
+    # Rows are normalised in ω's coordinates, before the projection onto the constraints:
+    # normalising after it would inflate the rows the constraints nearly annihilate.
+    reduced = weights[:, None] * (rows @ basis)
     normal = reduced.T @ reduced
     evals, evecs = jnp.linalg.eigh(normal)
     theta = evecs[:, 0]
     k = basis.shape[1]
     if k > 1:
-        tol = 1e3 * jnp.finfo(rows.dtype).eps
-        determined = evals[1] > tol * evals[-1]
+        # An exact null space of dimension 2 leaves evals[1] at rounding level, eps·evals[-1].
+        determined = evals[1] > 10 * jnp.finfo(rows.dtype).eps * evals[-1]
     else:
         determined = jnp.array(True)
     return omega_from_vector(basis @ theta), determined

@@ -18,19 +18,20 @@ residuals are per point.
 
 from typing import NamedTuple
 
+import equinox as eqx
 import jax
 import jax.numpy as jnp
 import lineax as lx
 import optimistix as optx
 from jaxtyping import Array, Bool, Float
 
-from ._conic import similarity
-from ._distortion import distortion_jacobian, undistort
+from ._conic import fit_conic, similarity
+from ._distortion import distortion_jacobian, to_pixels, undistort
 from ._solver import ArrowCholesky, LevenbergMarquardt
 from ._ellipse import EllipseFit, ellipse_from_matrix, fit_ellipse_geometric
 from ._safe import safe_div, safe_sqrt
 from ._small import cholesky_solve_unrolled
-from ._sphere import cone_matrix, inverse_intrinsics
+from ._sphere import cone_from_conic, cone_matrix, inverse_intrinsics
 
 PARAMETER_NAMES = ("fx", "fy", "skew", "u0", "v0", "k1", "k2")
 """Order of `Calibration.cov` and the keys of `Calibration.std` (estimated ones only)."""
@@ -46,17 +47,21 @@ class Layout(NamedTuple):
     """Free intrinsics among `"f"` (fx = fy), `"fx"`, `"fy"`, `"skew"`, `"u0"`, `"v0"`."""
     distortion: bool
     """Whether k1, k2 are free."""
+    per_point: bool = False
+    """Residuals per contour point (always with distortion) instead of ellipse statistics."""
 
     @classmethod
-    def make(cls, constraints, principal_point_known: bool, K_known: bool, distortion: bool):
+    def make(cls, constraints, principal_point_known: bool, K_known: bool, distortion: bool,
+             per_point: bool = False):
+        per_point = per_point or distortion
         if K_known:
-            return cls((), distortion)
+            return cls((), distortion, per_point)
         names = ["f"] if "unit_aspect" in constraints else ["fx", "fy"]
         if not ("zero_skew" in constraints or "unit_aspect" in constraints):
             names.append("skew")
         if not principal_point_known:
             names += ["u0", "v0"]
-        return cls(tuple(names), distortion)
+        return cls(tuple(names), distortion, per_point)
 
     @property
     def size(self) -> int:
@@ -234,13 +239,26 @@ def residuals(y, data: RefineData, layout: Layout):
     parameters (zero for the others)."""
     K, dist, q, delta = _unpack(y, data, layout)
     usable = data.usable.astype(y.dtype)
-    if layout.distortion:
+    if layout.per_point:
         geometry = jax.vmap(point_geometry, in_axes=(0, None, None))(data.points, K, dist)
         r = jax.vmap(point_residuals)(q, geometry, data.weight)
     else:
         r = jax.vmap(statistics_residuals, in_axes=(0, None, 0))(q, K, data.fits)
     pin = (1 - usable)[:, None] * delta
     return jnp.concatenate([(usable[:, None] * r).reshape(-1), pin.reshape(-1)])
+
+
+def camera_covariance(y, data: RefineData, layout: Layout) -> Float[Array, "n n"]:
+    """`(JᵀJ)⁻¹` of the estimated `PARAMETER_NAMES` with every sphere free (the inverse Schur
+    complement of the arrow-shaped normal equations), for unit pixel noise."""
+    if not layout.size:
+        return jnp.zeros((0, 0), data.K0.dtype)
+    jac = jax.jacfwd(residuals)(y, data, layout)
+    schur = ArrowCholesky(n_global=layout.size).init(lx.MatrixLinearOperator(jac), {})[-1]
+    eye = jnp.eye(layout.size, dtype=jac.dtype)
+    cov_p = jax.vmap(cholesky_solve_unrolled, in_axes=(None, 0))(schur, eye)
+    g = named_jacobian(data.K0, layout)
+    return g @ cov_p @ g.T
 
 
 def refine(
@@ -271,10 +289,9 @@ def refine(
     A `Refinement`; `cov` is σ̂² (JᵀJ)⁻¹ of `layout.estimated` with every sphere free,
     σ̂² = SSR / (points − parameters).
     """
-    dtype = data.K0.dtype
     n_spheres = data.q0.shape[0]
     fn = lambda y, args: residuals(y, data, layout)  # noqa: E731
-    y0 = jnp.zeros(layout.size + 3 * n_spheres, dtype)
+    y0 = jnp.zeros(layout.size + 3 * n_spheres, data.K0.dtype)
     solver = LevenbergMarquardt(rtol=rtol, atol=atol, n_global=layout.size)
     sol = optx.least_squares(
         fn, solver, y0, max_steps=max_steps, throw=False, adjoint=optx.ImplicitAdjoint()
@@ -286,21 +303,12 @@ def refine(
     used = jnp.sum(data.usable)
     n_points = jnp.sum(data.weight * data.usable[:, None])
     ssr = jnp.sum(r * r)
-    if not layout.distortion:
+    if not layout.per_point:
         ssr = ssr + jnp.sum(jnp.where(data.usable, data.fits.ssr_px, 0.0))
     dof = jnp.maximum(n_points - layout.size - 3 * used, 1.0)
     sigma2 = ssr / dof
-    if layout.size:
-        # Marginal covariance of the camera parameters: the inverse Schur complement.
-        jac = jax.jacfwd(lambda y_: fn(y_, None))(y)
-        schur = ArrowCholesky(n_global=layout.size).init(lx.MatrixLinearOperator(jac), {})[-1]
-        eye = jnp.eye(layout.size, dtype=dtype)
-        cov_p = sigma2 * jax.vmap(cholesky_solve_unrolled, in_axes=(None, 0))(schur, eye)
-        g = named_jacobian(data.K0, layout)
-        cov = g @ cov_p @ g.T
-    else:
-        cov = jnp.zeros((0, 0), dtype)
-    if layout.distortion:
+    cov = sigma2 * camera_covariance(y, data, layout)
+    if layout.per_point:
         geometry = jax.vmap(point_geometry, in_axes=(0, None, None))(data.points, K, dist)
         undistorted_ok = jnp.all(geometry.converged | (data.weight == 0))
     else:
@@ -308,3 +316,96 @@ def refine(
     rms = jnp.sqrt(ssr / jnp.maximum(n_points, 1.0))
     converged = sol.result == optx.RESULTS.successful
     return Refinement(K, dist, q, cov, converged, undistorted_ok, rms, sol.stats["num_steps"])
+
+
+# --- distortion initialisation: the cone-angle loss (Section III.D) --------------------------
+
+
+def cone_angle_residuals(dist, points, weight, usable, K):
+    """Angles (radians × f, about pixels) between each undistorted contour ray and its sphere's
+    cone axis, minus the cone's half-angle; the cone is that of the direct fit to the
+    undistorted contour. Zero for every point at the true distortion (a residual to a
+    per-sphere half-angle rather than the paper's consecutive differences, Eq. 47)."""
+    undistorted, _ = undistort(_normalised(points, K), dist)
+    pixels = to_pixels(undistorted, K)
+    conics = jax.vmap(fit_conic)(pixels, weight > 0)
+    axis, alpha = jax.vmap(cone_from_conic, in_axes=(0, None))(conics, K)
+    rays = jnp.concatenate([undistorted, jnp.ones_like(undistorted[..., :1])], axis=-1)
+    cross = jnp.cross(rays, axis[:, None, :])
+    angle = jnp.arctan2(safe_sqrt(jnp.sum(cross**2, axis=-1)), jnp.sum(rays * axis[:, None], -1))
+    residual = (angle - alpha[:, None]) * weight * usable[:, None]
+    return _scale(K) * residual.reshape(-1)
+
+
+def init_distortion(points, weight, usable, K, *, max_steps: int = 50):
+    """(k1, k2) minimising the cone-angle loss from k1 = k2 = 0 (optimistix LM), for given K.
+
+    **Returns:**
+
+    `(dist, converged)`.
+    """
+    fn = lambda d, args: cone_angle_residuals(d, points, weight, usable, K)  # noqa: E731
+    solver = optx.LevenbergMarquardt(rtol=1e-6, atol=1e-9)
+    sol = optx.least_squares(
+        fn, solver, jnp.zeros(2, K.dtype), max_steps=max_steps, throw=False,
+        adjoint=optx.ImplicitAdjoint(),
+    )
+    return sol.value, sol.result == optx.RESULTS.successful
+
+
+# --- the Cramér–Rao bound ------------------------------------------------------------------
+
+
+class CramerRao(eqx.Module):
+    """Cramér–Rao bound of the camera parameters for a true rig and pixel noise."""
+
+    std: dict[str, Float[Array, ""]]
+    """1-σ bound of each estimated parameter (`PARAMETER_NAMES`)."""
+    cov: Float[Array, "n n"]
+    """The bound on the covariance of those, in `PARAMETER_NAMES` order."""
+    names: tuple[str, ...] = eqx.field(static=True)
+
+
+def crlb(
+    K: Float[Array, "3 3"],
+    centres: Float[Array, "V S 3"],
+    radii: Float[Array, " S"] | float = 1.0,
+    n_points: int = 200,
+    noise_px: float = 1.0,
+    dist: Float[Array, "2"] | None = None,
+    *,
+    distortion: bool = False,
+    constraints: tuple[str, ...] = (),
+    principal_point: bool = False,
+    K_known: bool = False,
+) -> CramerRao:
+    """The Cramér–Rao bound of the intrinsics (and k1, k2) for a true rig and pixel noise.
+
+    Point-normal information of `n_points` contour points per sphere image, equally spaced
+    around each contour circle (as `synth.contour_samples`), with isotropic Gaussian noise of
+    `noise_px` pixels, every sphere centre free. `distortion`: k1, k2 are estimated too;
+    `constraints`, `principal_point` (known) and `K_known` fix parts of K as in `calibrate`.
+    jit-able and differentiable (e.g. by the sphere layout).
+    """
+    from .synth import contour_samples  # synth builds on this module's neighbours
+
+    dtype = K.dtype
+    n_views, n_spheres = centres.shape[:2]
+    radii = jnp.broadcast_to(jnp.asarray(radii, dtype), (n_spheres,))
+    dist = jnp.zeros(2, dtype) if dist is None else jnp.asarray(dist, dtype)
+    points = contour_samples(
+        jax.random.PRNGKey(0), K, centres, radii, n_points, noise_px=0.0, dist=dist
+    )
+    m = n_views * n_spheres
+    q = (centres / radii[None, :, None]).reshape(m, 3)
+    layout = Layout.make(constraints, principal_point, K_known, distortion, per_point=True)
+    fits = jax.vmap(fit_ellipse_geometric)(points.reshape(m, n_points, 2))
+    data = RefineData(
+        points.reshape(m, n_points, 2), jnp.ones((m, n_points), dtype), jnp.ones(m, bool),
+        fits, q, K, dist,
+    )
+    y = jnp.zeros(layout.size + 3 * m, dtype)
+    cov = noise_px**2 * camera_covariance(y, data, layout)
+    names = layout.estimated
+    std = {name: jnp.sqrt(cov[i, i]) for i, name in enumerate(names)}
+    return CramerRao(std, cov, names)

@@ -72,7 +72,7 @@ def _place_view(key, K, radii, image_size, image_radius, margin, gap, n_candidat
     dtype = K.dtype
     k1, k2 = jax.random.split(key)
     w, h = image_size
-    uv = jax.random.uniform(k1, (n_candidates, 2), dtype) * jnp.array([w, h], dtype)
+    uv = jax.random.uniform(k1, (n_candidates, 2), dtype) * jnp.array([[w, h]], dtype)
     rho = jax.random.uniform(k2, (n_candidates,), dtype, *image_radius)
     k_inv = inverse_intrinsics(K)
 
@@ -91,7 +91,7 @@ def _place_view(key, K, radii, image_size, image_radius, margin, gap, n_candidat
         inside = (c2[0] - a > margin) & (c2[0] + a < w - 1 - margin)
         inside = inside & (c2[1] - a > margin) & (c2[1] + a < h - 1 - margin)
         taken = jnp.arange(n_spheres) < count
-        apart = jnp.linalg.norm(discs[:, :2] - c2, axis=-1) > discs[:, 2] + a + gap
+        apart = jnp.linalg.norm(discs[:, :2] - c2[None], axis=-1) > discs[:, 2] + a + gap
         accept = inside & jnp.all(apart | ~taken) & (count < n_spheres) & jnp.isfinite(a)
         centres = jnp.where(accept, centres.at[slot].set(centre), centres)
         discs = jnp.where(accept, discs.at[slot].set(jnp.append(c2, a)), discs)

@@ -429,10 +429,15 @@ def spoiled(clean, runs):
 def test_batch_reports_each_rigs_status(spoiled):
     cal, _ = spoiled
     status, sphere_status = statuses(cal), np.asarray(cal.sphere_status)
+    wrong = []
     for rig, (how, want, spheres) in BAD_RIGS.items():
-        assert status[rig] == want, (how, Status(int(status[rig])))
+        if status[rig] != want:
+            wrong.append(f"{how}: rig {Status(int(status[rig])).name}, expected {want.name}")
         for (v, s), want_sphere in spheres.items():
-            assert sphere_status[rig, v, s] == want_sphere, how
+            if sphere_status[rig, v, s] != want_sphere:
+                got = Status(int(sphere_status[rig, v, s])).name
+                wrong.append(f"{how}: sphere image ({v}, {s}) {got}, expected {want_sphere.name}")
+    assert not wrong, "; ".join(wrong)
     assert np.all(sphere_status[6] == Status.ABSENT)
     assert np.sum(sphere_status[5] == Status.OK) == 2
     assert np.all(status[max(BAD_RIGS) + 1 :] == Status.OK)

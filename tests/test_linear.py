@@ -117,7 +117,7 @@ def test_omega_row_is_the_bilinear_form(dtype):
     np.testing.assert_allclose(
         rows, np.array([np_row(a, b) for a, b in zip(x, y, strict=True)]), rtol=RTOL[dtype]
     )
-    assert rows.dtype == np.float64 and _omega_row(x, y).dtype == dtype
+    assert _omega_row(x, y).dtype == dtype and _omega_from_vector(w).dtype == dtype
 
 
 def test_omega_from_vector_round_trip():
@@ -323,7 +323,8 @@ def test_icp_and_ovp_rows_vanish_on_the_true_omega(scene):
     rows, meets = _icp_rows(lines, Cf)
     assert not np.any(np.asarray(~meets))
     assert np.max(np.abs(np.asarray(rows) @ w)) < 1e-10
-    np.testing.assert_allclose(np.linalg.norm(np.asarray(rows), axis=-1), 1.0, rtol=1e-12)
+    # the (re, im) pair is normalised together: invariant to the complex scale of I
+    np.testing.assert_allclose(np.linalg.norm(np.asarray(rows), axis=(-2, -1)), 1.0, rtol=1e-12)
     rows = np.asarray(_ovp_rows(lines, Cf))
     assert np.max(np.abs(rows @ w)) < 1e-10
     assert np.all(np.linalg.matrix_rank(rows, tol=1e-6) == 2)  # two different constraints
