@@ -180,6 +180,14 @@ def calibrate_rig(
     fixed_K = K is not None
     if K is None:
         K, rig_status = _linear_intrinsics(moments, conics, usable, pp, method, planes, constraints)
+        if distortion and refine:
+            # Strong distortion can make the linear ω indefinite (barrel distortion rounds the
+            # sphere images); start the joint refinement from a generic camera instead.
+            linear_failed = (rig_status == Status.NOT_POSITIVE_DEFINITE) | (
+                rig_status == Status.DEGENERATE_CONFIGURATION
+            )
+            K = jnp.where(linear_failed, _generic_camera(moments, usable, pp), K)
+            rig_status = jnp.where(linear_failed, Status.OK, rig_status)
     else:
         K = jnp.asarray(K, dtype)
         enough = jnp.sum(usable) >= 1
@@ -208,19 +216,19 @@ def calibrate_rig(
             layout = Layout.make(constraints, pp is not None, fixed_K, distortion)
             data = prepare(flat_points, weight, flat_good, q.reshape(m, 3), K, dist)
             result = refine_rig(data, layout)
-            ok = calibrated & result.converged & jnp.all(jnp.isfinite(result.K))
+            finite = jnp.all(jnp.isfinite(result.K)) & jnp.all(jnp.isfinite(result.cov))
+            ok = calibrated & finite
             K = jnp.where(ok, result.K, K)
             dist = jnp.where(ok, result.dist, dist)
             q = jnp.where(ok, result.q.reshape(q.shape), q)
             cov = jnp.where(ok, result.cov, 0.0)
             std = {name: jnp.sqrt(cov[i, i]) for i, name in enumerate(layout.estimated)}
+            # An undetermined focal length explains a slow convergence along its valley: report
+            # that first; otherwise a solve that stopped at its step limit is NOT_CONVERGED.
+            stalled = ~(result.converged & result.undistorted_ok) | ~finite
+            rig_status = jnp.where(calibrated & stalled, Status.NOT_CONVERGED, rig_status)
             rig_status = jnp.where(
-                calibrated & ~(result.converged & result.undistorted_ok),
-                Status.NOT_CONVERGED,
-                rig_status,
-            )
-            rig_status = jnp.where(
-                (rig_status == Status.OK) & _undetermined(K, std), Status.UNDETERMINED, rig_status
+                calibrated & finite & _undetermined(K, std), Status.UNDETERMINED, rig_status
             )
         else:
             rig_status = jnp.where(calibrated & ~dist_ok, Status.NOT_CONVERGED, rig_status)
@@ -257,6 +265,20 @@ def _linear_intrinsics(moments, conics, usable, pp, method, planes, constraints)
     status = jnp.where(~determined, Status.DEGENERATE_CONFIGURATION, status)
     status = jnp.where(2 * n_planes < basis.shape[1] - 1, Status.TOO_FEW_SPHERES, status)
     return K, status
+
+
+def _generic_camera(moments, usable, pp):
+    """A start for K when the linear solution failed: zero skew, unit aspect, the principal
+    point at the contours' centroid (or the known one), and a 53° field of view across the
+    contours' extent."""
+    count = jnp.where(usable, moments.count, 0.0)
+    total = jnp.maximum(jnp.sum(count), 1.0)
+    centroid = jnp.sum(count[..., None] * moments.centroid, axis=(0, 1)) / total
+    centre = centroid if pp is None else pp
+    reach = jnp.max(jnp.where(usable, jnp.sqrt(jnp.sum((moments.centroid - centre[None, None]) ** 2, -1)), 0.0))
+    f = jnp.maximum(2 * reach, 1.0)
+    zero, one = jnp.zeros_like(f), jnp.ones_like(f)
+    return jnp.array([[f, zero, centre[0]], [zero, f, centre[1]], [zero, zero, one]])
 
 
 def _rms_px(q, points, use, K, dist):
@@ -363,7 +385,7 @@ def _as_points(points, mask, batch: bool):
 
 def _raise_for_status(cal: Calibration, planes: str) -> None:
     status = Status(int(cal.status))
-    if status == Status.OK:
+    if status in (Status.OK, Status.UNDETERMINED):
         return
     sphere_status = np.asarray(cal.sphere_status)
     if status in SPHERE_FAULTS:
@@ -390,6 +412,11 @@ def _raise_for_status(cal: Calibration, planes: str) -> None:
         Status.NOT_POSITIVE_DEFINITE: (
             "the least-squares image of the absolute conic is not positive definite: the "
             "contours are too noisy for this configuration; add sphere images or constraints"
+        ),
+        Status.NOT_CONVERGED: (
+            "the refinement stopped at its step limit (or undistortion did not converge: "
+            "distortion too strong for the contours' extent); check the data, or add "
+            "constraints or a known K"
         ),
     }.get(status, status.name)
     raise ValueError(f"{status.name}: {message}")

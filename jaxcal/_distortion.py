@@ -78,6 +78,6 @@ def distortion_jacobian(
     r2 = jnp.sum(normalised**2, axis=-1)
     s = 1 + dist[0] * r2 + dist[1] * r2 * r2
     ds = dist[0] + 2 * dist[1] * r2
-    eye = jnp.eye(2, dtype=normalised.dtype)
     outer = normalised[..., :, None] * normalised[..., None, :]
+    eye = jnp.broadcast_to(jnp.eye(2, dtype=normalised.dtype), outer.shape)
     return s[..., None, None] * eye + 2 * ds[..., None, None] * outer
