@@ -95,6 +95,10 @@ def intrinsics_from_omega(
     return jnp.where(ok, K, jnp.eye(3, dtype=K.dtype)), ok
 
 
+def _vanishing_point_in_frame(conic_a, conic_b):
+    return vanishing_point(conic_a, conic_b, pair_frame=False)  # conics are in the rig frame
+
+
 def pair_indices(n: int) -> np.ndarray:
     """`(P, 2)` index pairs `(i, j)`, `i < j`, of `n` items."""
     return np.array(list(itertools.combinations(range(n), 2)), dtype=np.int32).reshape(-1, 2)
@@ -114,7 +118,7 @@ def vanishing_lines_all(
     """
     m = conics.shape[0]
     pairs = pair_indices(m)
-    vps, pair_ok = jax.vmap(vanishing_point)(conics[pairs[:, 0]], conics[pairs[:, 1]])
+    vps, pair_ok = jax.vmap(_vanishing_point_in_frame)(conics[pairs[:, 0]], conics[pairs[:, 1]])
     pair_ok = pair_ok & valid[pairs[:, 0]] & valid[pairs[:, 1]]
     incidence = np.zeros((m, len(pairs)))
     incidence[pairs[:, 0], np.arange(len(pairs))] = 1
@@ -144,8 +148,8 @@ def vanishing_lines_first(
     points `v_12, v_13` on it, and whether the view has three valid sphere images whose pairs
     gave distinct points.
     """
-    v12, ok12 = jax.vmap(vanishing_point)(conics[:, 0], conics[:, 1])
-    v13, ok13 = jax.vmap(vanishing_point)(conics[:, 0], conics[:, 2])
+    v12, ok12 = jax.vmap(_vanishing_point_in_frame)(conics[:, 0], conics[:, 1])
+    v13, ok13 = jax.vmap(_vanishing_point_in_frame)(conics[:, 0], conics[:, 2])
     lines = jax.vmap(_line_through)(v12, v13)
     distinct = jnp.sum(jnp.cross(v12, v13) ** 2, axis=-1) > 1e3 * jnp.finfo(conics.dtype).eps
     ok = jnp.all(valid[:, :3], axis=1) & ok12 & ok13 & distinct

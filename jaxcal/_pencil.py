@@ -68,7 +68,7 @@ def generalized_eigenvalues(
 
 
 def vanishing_point(
-    conic_a: Float[Array, "3 3"], conic_b: Float[Array, "3 3"]
+    conic_a: Float[Array, "3 3"], conic_b: Float[Array, "3 3"], pair_frame: bool = True
 ) -> tuple[Float[Array, "3"], Bool[Array, ""]]:
     """Vanishing point of the pencil of two sphere images.
 
@@ -79,20 +79,26 @@ def vanishing_point(
     **Arguments:**
 
     - `conic_a`, `conic_b`: `(3, 3)` sphere-image conics, positive inside.
+    - `pair_frame`: solve in a frame fitted to the pair (well conditioned in float32 for raw
+      pixel conics); False where the conics are already in a normalised frame.
 
     **Returns:**
 
     `(v, valid)`: the unit homogeneous vanishing point, and False where the pair is ambiguous
     (four crossings) or degenerate (non-finite).
     """
-    frame_inv = _pair_frame_inverse(conic_a, conic_b)
-    a = _unit_determinant(frame_inv.T @ conic_a @ frame_inv)
-    b = _unit_determinant(frame_inv.T @ conic_b @ frame_inv)
+    if pair_frame:
+        frame_inv = _pair_frame_inverse(conic_a, conic_b)
+        conic_a = frame_inv.T @ conic_a @ frame_inv
+        conic_b = frame_inv.T @ conic_b @ frame_inv
+    a, b = _unit_determinant(conic_a), _unit_determinant(conic_b)
     lambdas, three_real = cubic_real_roots(pencil_cubic(a, b))
     members = a[None] - lambdas[:, None, None] * b[None]
     scores = line_pair_score(members)
     best = jnp.argmax(scores)
-    v = normalize(frame_inv @ null_vector3(members[best]))
+    v = null_vector3(members[best])
+    if pair_frame:
+        v = normalize(frame_inv @ v)
     real_pairs = jnp.sum(scores > 0)
     valid = (~three_real | (real_pairs == 1)) & jnp.all(jnp.isfinite(v)) & (scores[best] > 0)
     return v, valid
