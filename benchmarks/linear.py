@@ -11,9 +11,7 @@ the ratios, and how far the two implementations' K agree.
 
 import argparse
 import pathlib
-import statistics
 import sys
-import time
 
 import jax
 
@@ -27,16 +25,8 @@ import jaxcal  # noqa: E402
 from jaxcal import synth  # noqa: E402
 
 sys.path.insert(0, str(pathlib.Path(__file__).parent))
+from _timing import median_seconds  # noqa: E402
 from numpy_reference import calibrate_numpy  # noqa: E402
-
-
-def median_seconds(fn, repeats):
-    times = []
-    for _ in range(repeats):
-        start = time.perf_counter()
-        fn()
-        times.append(time.perf_counter() - start)
-    return statistics.median(times)
 
 
 def main(argv=None):

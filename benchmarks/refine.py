@@ -12,8 +12,8 @@ against the truth (the data reduction must lose nothing).
 """
 
 import argparse
-import statistics
-import time
+import pathlib
+import sys
 
 import jax
 
@@ -26,14 +26,8 @@ import scipy.optimize  # noqa: E402
 import jaxcal  # noqa: E402
 from jaxcal import _refine, synth  # noqa: E402
 
-
-def median_seconds(fn, repeats):
-    times = []
-    for _ in range(repeats):
-        start = time.perf_counter()
-        fn()
-        times.append(time.perf_counter() - start)
-    return statistics.median(times)
+sys.path.insert(0, str(pathlib.Path(__file__).parent))
+from _timing import median_seconds  # noqa: E402
 
 
 def scipy_loop(points, lin):

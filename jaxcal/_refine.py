@@ -292,7 +292,9 @@ def refine(
     n_spheres = data.q0.shape[0]
     fn = lambda y, args: residuals(y, data, layout)  # noqa: E731
     y0 = jnp.zeros(layout.size + 3 * n_spheres, data.K0.dtype)
-    solver = LevenbergMarquardt(rtol=rtol, atol=atol, n_global=layout.size)
+    # float32 cannot meet float64 tolerances: no tighter than 1000 ulp.
+    floor = 1000 * float(jnp.finfo(data.K0.dtype).eps)
+    solver = LevenbergMarquardt(rtol=max(rtol, floor), atol=max(atol, floor), n_global=layout.size)
     sol = optx.least_squares(
         fn, solver, y0, max_steps=max_steps, throw=False, adjoint=optx.ImplicitAdjoint()
     )

@@ -93,6 +93,13 @@ class RoundingAwareTrustRegion(optx.ClassicalTrustRegion):
     runs on accepted steps. Under `vmap` a batch then runs until its unluckiest rig stops.
     """
 
+    def init(self, y, f_info_struct):
+        # optimistix starts from a default-dtype step size, which under x64 promotes a float32
+        # problem's damping rows to float64; start in the parameters' dtype instead.
+        state = super().init(y, f_info_struct)
+        dtype = jnp.result_type(*jax.tree_util.tree_leaves(y))
+        return type(state)(step_size=state.step_size.astype(dtype))
+
     def step(self, first_step, y, y_eval, f_info, f_eval_info, state):
         step_size, accept, result, new_state = super().step(
             first_step, y, y_eval, f_info, f_eval_info, state
@@ -102,7 +109,8 @@ class RoundingAwareTrustRegion(optx.ClassicalTrustRegion):
         f_min = f_info.as_min()
         eps = jnp.finfo(jnp.result_type(f_min)).eps
         negligible = -predicted <= 64 * eps * jnp.abs(f_min)
-        keep = type(new_state)(step_size=jnp.where(negligible, state.step_size, step_size))
+        kept = jnp.where(negligible, state.step_size, step_size).astype(state.step_size.dtype)
+        keep = type(new_state)(step_size=kept)
         return keep.step_size, accept | negligible, result, keep
 
 
