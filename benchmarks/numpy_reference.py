@@ -17,10 +17,12 @@ import numpy as np
 _C1_INV = np.linalg.inv(np.array([[0.0, 0.0, 2.0], [0.0, -1.0, 0.0], [2.0, 0.0, 0.0]]))
 
 
-def _hartley(points: np.ndarray) -> np.ndarray:
-    """(N, 2) points -> (3, 3) similarity T: centroid to the origin, mean distance sqrt(2)."""
+def _hartley(points: np.ndarray, rms: bool = False) -> np.ndarray:
+    """(N, 2) points -> (3, 3) similarity T: centroid to the origin, mean (or RMS) distance
+    sqrt(2)."""
     centroid = points.mean(axis=0)
-    scale = np.sqrt(2.0) / np.mean(np.linalg.norm(points - centroid, axis=1))
+    dist = np.linalg.norm(points - centroid, axis=1)
+    scale = np.sqrt(2.0) / (np.sqrt(np.mean(dist**2)) if rms else np.mean(dist))
     return np.array(
         [
             [scale, 0.0, -scale * centroid[0]],
@@ -177,6 +179,8 @@ def _icp_rows(conic: np.ndarray, line: np.ndarray) -> list:
         return []
     t = (-qb + 1j * np.sqrt(-discriminant)) / (2.0 * qa)
     row = _omega_row(u + t * w, u + t * w)
+    # Real and imaginary parts together have unit norm: invariant to the complex scale of I.
+    row = row / np.sqrt(np.sum(np.abs(row) ** 2))
     return [row.real, row.imag]
 
 
@@ -209,7 +213,7 @@ def calibrate_numpy(
     mask = np.ones(points.shape[:3], dtype=bool) if mask is None else np.asarray(mask, bool)
 
     # One Hartley frame for the whole rig: x_n = T x, so C_n = T^-T C T^-1.
-    T = _hartley(points[mask])
+    T = _hartley(points[mask], rms=True)
     T_inv = np.linalg.inv(T)
     conics = {}
     for view in range(n_views):
@@ -229,7 +233,8 @@ def calibrate_numpy(
     if len(rows) < 5:
         raise ValueError(f"calibrate_numpy: {len(rows)} constraints on omega, at least 5 needed")
     A = np.array(rows)
-    A /= np.linalg.norm(A, axis=1, keepdims=True)
+    if method == "ovp":
+        A /= np.linalg.norm(A, axis=1, keepdims=True)
 
     w11, w12, w22, w13, w23, w33 = np.linalg.svd(A)[2][-1]
     omega = np.array([[w11, w12, w13], [w12, w22, w23], [w13, w23, w33]])

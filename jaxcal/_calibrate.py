@@ -38,7 +38,7 @@ from ._refine import (
     prepare,
 )
 from ._refine import refine as refine_rig
-from ._sphere import centre_from_conic
+from ._sphere import centre_from_conic, sphere_conic
 from ._status import SPHERE_FAULTS, Status
 
 MIN_POINTS = 5
@@ -234,7 +234,7 @@ def calibrate_rig(
             rig_status = jnp.where(calibrated & ~dist_ok, Status.NOT_CONVERGED, rig_status)
 
     centres = jnp.where(good[..., None], q * radius[..., None], 0.0)
-    rms = _rms_px(q, pts, use & good[..., None], K, dist)
+    rms = _rms_px(q, pts, use & good[..., None], K, dist, distortion)
     return Calibration(
         K=K,
         dist=dist,
@@ -281,12 +281,18 @@ def _generic_camera(moments, usable, pp):
     return jnp.array([[f, zero, centre[0]], [zero, f, centre[1]], [zero, zero, one]])
 
 
-def _rms_px(q, points, use, K, dist):
-    """RMS Sampson distance in pixels of the used points to the predicted sphere images."""
+def _rms_px(q, points, use, K, dist, distortion: bool):
+    """RMS Sampson distance in pixels of the used points to the predicted sphere images (in
+    the observed image, through the distortion when it is estimated)."""
     v, s_, n = points.shape[:3]
-    geometry = jax.vmap(point_geometry, in_axes=(0, None, None))(points.reshape(v * s_, n, 2), K, dist)
+    flat_points = points.reshape(v * s_, n, 2)
     weight = use.reshape(v * s_, n).astype(points.dtype)
-    residual = jax.vmap(point_residuals)(q.reshape(v * s_, 3), geometry, weight)
+    if distortion:
+        geometry = jax.vmap(point_geometry, in_axes=(0, None, None))(flat_points, K, dist)
+        residual = jax.vmap(point_residuals)(q.reshape(v * s_, 3), geometry, weight)
+    else:
+        conics = jax.vmap(sphere_conic, in_axes=(0, None, None))(q.reshape(v * s_, 3), 1.0, K)
+        residual = weight * jax.vmap(sampson_distance)(conics, flat_points)
     count = jnp.sum(weight)
     rms = jnp.sqrt(jnp.sum(residual**2) / jnp.maximum(count, 1.0))
     return jnp.where(jnp.isfinite(rms) & (count > 0), rms, 0.0)

@@ -577,30 +577,23 @@ def test_agrees_with_numpy_reference_without_noise(runs, clean, run_name, method
 
 
 @pytest.mark.parametrize(
-    "run_name, method, planes, median_bound",
-    [("icp", "icp", "all", 0.05), ("ovp-first", "ovp", "first", 1e-3)],
+    "run_name, method, planes", [("icp", "icp", "all"), ("ovp-first", "ovp", "first")]
 )
-def test_agrees_with_numpy_reference_under_noise(
-    runs, noisy, run_name, method, planes, median_bound
-):
-    """Same algorithm, same data. Not to rounding: the reference normalises the rig by the mean
-    distance (jaxcal: RMS), which reweights the rows, and for ICP it takes another complex scale
-    of the circular points, which reweights each plane's two rows. OVP with the paper's planes
-    differs only by the first; so compare the spread, and the accuracy."""
+def test_agrees_with_numpy_reference_under_noise(runs, noisy, run_name, method, planes):
+    """Same algorithm (RMS Hartley frame of the rig, each ICP pair normalised together), same
+    data: the same K to rounding, computed by an independent NumPy implementation."""
     cal = runs(f"noisy/{run_name}")
-    rel, err_ref, err_jax = [], [], []
+    rel = []
     for rig in range(100):
         try:
             K_ref = calibrate_numpy(noisy.points[rig], method=method, planes=planes)
         except ValueError:
             continue
         K = np.asarray(cal.K[rig])
-        rel.append(abs(K[0, 0] - K_ref[0, 0]) / K_ref[0, 0])
-        err_ref.append(abs(K_ref[0, 0] - noisy.K[rig, 0, 0]))
-        err_jax.append(abs(K[0, 0] - noisy.K[rig, 0, 0]))
+        rel.append(np.max(np.abs(K - K_ref)) / K_ref[0, 0])
     assert len(rel) >= 90
-    assert np.median(rel) < median_bound, np.median(rel)
-    assert np.median(err_jax) <= 1.15 * np.median(err_ref), (np.median(err_jax), np.median(err_ref))
+    assert np.median(rel) < 1e-9, np.median(rel)
+    assert np.max(rel) < 1e-6, np.max(rel)
 
 
 # --- jit, grad, dtypes -------------------------------------------------------------------------
