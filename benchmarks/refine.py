@@ -24,44 +24,48 @@ import numpy as np  # noqa: E402
 import scipy.optimize  # noqa: E402
 
 import jaxcal  # noqa: E402
-from jaxcal import _refine, synth  # noqa: E402
+from jaxcal import synth  # noqa: E402
 
 sys.path.insert(0, str(pathlib.Path(__file__).parent))
 from _timing import median_seconds  # noqa: E402
 
 
+def per_point_residuals(y, points, K0, q0):
+    """The full problem as a user would write it for SciPy: Sampson distances (pixels) of all
+    contour points to the sphere images of K (5 parameters, in focal units around K0) and the
+    sphere centres q (radius units, relative to |q0|)."""
+    f = jnp.sqrt(K0[0, 0] * K0[1, 1])
+    K = K0.at[0, 0].add(f * y[0]).at[1, 1].add(f * y[1]).at[0, 1].add(f * y[2])
+    K = K.at[0, 2].add(f * y[3]).at[1, 2].add(f * y[4])
+    q = q0 + jnp.linalg.norm(q0, axis=-1, keepdims=True) * y[5:].reshape(-1, 3)
+    conics = jax.vmap(jaxcal.sphere_conic, in_axes=(0, None, None))(q, 1.0, K)
+    return jax.vmap(jaxcal.sampson_distance)(conics, points).reshape(-1), K
+
+
 def scipy_loop(points, lin):
     """SciPy LM on the per-point problem, one rig at a time, from the linear start."""
-    layout = _refine.Layout.make((), False, False, False, per_point=True)
     n_rigs, n_views, n_spheres, n_points = points.shape[:4]
     m = n_views * n_spheres
-
-    def data_for(i):
-        pts = points[i].reshape(m, n_points, 2)
-        weight = jnp.ones((m, n_points))
-        usable = jnp.asarray(lin.sphere_status[i] == 0).reshape(m)
-        q0 = lin.centres[i].reshape(m, 3)
-        return _refine.prepare(pts, weight, usable, q0, lin.K[i], jnp.zeros(2))
-
-    fun = jax.jit(lambda y, d: _refine.residuals(y, d, layout))
-    jac = jax.jit(lambda y, d: jax.jacfwd(_refine.residuals)(y, d, layout))
-    datas = [data_for(i) for i in range(n_rigs)]
-    y0 = np.zeros(layout.size + 3 * m)
-    fun(y0, datas[0]).block_until_ready()  # compile outside the timing
-    jac(y0, datas[0]).block_until_ready()
+    fun = jax.jit(lambda y, p, K0, q0: per_point_residuals(y, p, K0, q0)[0])
+    jac = jax.jit(jax.jacfwd(lambda y, p, K0, q0: per_point_residuals(y, p, K0, q0)[0]))
+    rigs = [
+        (points[i].reshape(m, n_points, 2), lin.K[i], lin.centres[i].reshape(m, 3))
+        for i in range(n_rigs)
+    ]
+    y0 = np.zeros(5 + 3 * m)
+    fun(y0, *rigs[0]).block_until_ready()  # compile outside the timing
+    jac(y0, *rigs[0]).block_until_ready()
 
     def run():
         out = []
-        for d in datas:
+        for rig in rigs:
             sol = scipy.optimize.least_squares(
-                lambda y, d=d: np.asarray(fun(y, d)),
+                lambda y, r=rig: np.asarray(fun(y, *r)),
                 y0,
-                jac=lambda y, d=d: np.asarray(jac(y, d)),
+                jac=lambda y, r=rig: np.asarray(jac(y, *r)),
                 method="lm",
             )
-            K, _ = _refine.camera_from_params(jnp.asarray(sol.x[: layout.size]), d.K0, d.dist0,
-                                              layout)
-            out.append(np.asarray(K))
+            out.append(np.asarray(per_point_residuals(jnp.asarray(sol.x), *rig)[1]))
         return np.array(out)
 
     return run
