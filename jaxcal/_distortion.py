@@ -31,11 +31,13 @@ def project(
     return to_pixels(normalised, K)
 
 
-def _radial_residual(rho, r_d, dist):
-    """`f(ρ) = ρ (1 + k1 ρ² + k2 ρ⁴) − r_d` and its slope `f'(ρ)`."""
-    rho2 = rho * rho
-    f = rho * (1 + dist[0] * rho2 + dist[1] * rho2 * rho2) - r_d
-    return f, 1 + 3 * dist[0] * rho2 + 5 * dist[1] * rho2 * rho2
+def _scale_residual(t, r2, dist):
+    """`g(t) = t (1 + k1 t² r_d² + k2 t⁴ r_d⁴) − 1` and `g'(t)`: the undistorted point is
+    `t x_d`, since `|x_u| = t r_d` must map to `r_d`. Only `r_d²` appears: no square root, so
+    the derivative is finite at the principal point."""
+    u = t * t * r2
+    g = t * (1 + dist[0] * u + dist[1] * u * u) - 1
+    return g, 1 + 3 * dist[0] * u + 5 * dist[1] * u * u
 
 
 def undistort(
@@ -43,29 +45,28 @@ def undistort(
 ) -> tuple[Float[Array, "*batch 2"], Bool[Array, " *batch"]]:
     """Invert `distort`: undistorted normalised coordinates of distorted ones.
 
-    The radial distance is found by Newton's method on `ρ (1 + k1 ρ² + k2 ρ⁴) = r_d` (`steps`
-    iterations without gradient, then one differentiated step, which gives the derivative of
-    the exact inverse by the implicit function theorem). The direction is unchanged.
+    The undistorted point is `t x_d`; `t` is found by Newton's method on
+    `t (1 + k1 t² r_d² + k2 t⁴ r_d⁴) = 1` from `t = 1` (`steps` iterations without gradient,
+    then one differentiated step, which gives the derivative of the exact inverse by the
+    implicit function theorem).
 
     **Returns:**
 
     `(undistorted, converged)`: converged is False where the distortion is not invertible at that
     radius (the radial map is not increasing there) or Newton's method did not converge.
     """
-    r_d = jnp.sqrt(jnp.sum(distorted**2, axis=-1))
-    r_const, dist_const = jax.lax.stop_gradient(r_d), jax.lax.stop_gradient(dist)
-    rho = r_const
+    r2 = jnp.sum(distorted**2, axis=-1)
+    r2_const, dist_const = jax.lax.stop_gradient(r2), jax.lax.stop_gradient(dist)
+    t = jnp.ones_like(r2)
     for _ in range(steps):
-        f, slope = _radial_residual(rho, r_const, dist_const)
-        rho = rho - f / jnp.where(slope > 0, slope, 1.0)
-    # One step with gradients: ρ − f(ρ)/f'(ρ) has the implicit-function derivative at the root.
-    f, slope = _radial_residual(rho, r_d, dist)
-    rho_final = rho - f / jnp.where(slope > 0, slope, 1.0)
-    nonzero = r_d > 0
-    scale = jnp.where(nonzero, rho_final / jnp.where(nonzero, r_d, 1.0), 1.0)
-    tol = 1e3 * jnp.finfo(distorted.dtype).eps * jnp.maximum(r_d, 1.0)
-    converged = (slope > 0) & (jnp.abs(f) <= tol) & (rho >= 0)
-    return distorted * scale[..., None], converged
+        g, slope = _scale_residual(t, r2_const, dist_const)
+        t = t - g / jnp.where(slope > 0, slope, 1.0)
+    # One step with gradients: t − g(t)/g'(t) has the implicit-function derivative at the root.
+    g, slope = _scale_residual(t, r2, dist)
+    t_final = t - g / jax.lax.stop_gradient(jnp.where(slope > 0, slope, 1.0))
+    tol = 1e3 * jnp.finfo(distorted.dtype).eps
+    converged = (slope > 0) & (jnp.abs(g) <= tol) & (t > 0)
+    return distorted * t_final[..., None], converged
 
 
 def distortion_jacobian(

@@ -82,7 +82,7 @@ def test_round_trip(dist):
     back, converged = undistort(distort(x_u, d), d)
     assert bool(jnp.all(converged))
     np.testing.assert_allclose(np.asarray(back), np.asarray(x_u), rtol=0, atol=1e-12)
-    # And the other way round, from distorted coordinates.
+    # And the other way round, from distorted coordinates (the same points read as x_d).
     x_d = x_u
     again, converged = undistort(x_d, d)
     assert bool(jnp.all(converged))
@@ -146,7 +146,7 @@ def test_undistort_gradients(dist):
     for fn, arg in ((of_dist, d), (of_points, x_d)):
         fwd = np.asarray(jax.jacfwd(fn)(arg)).reshape(x_d.size, -1)
         rev = np.asarray(jax.jacrev(fn)(arg)).reshape(x_d.size, -1)
-        fd = _fd(lambda a: fn(jnp.asarray(a)), arg, 1e-6)
+        fd = _fd(lambda a, fn=fn: fn(jnp.asarray(a)), arg, 1e-6)
         np.testing.assert_allclose(fwd, rev, rtol=0, atol=1e-12 * np.abs(fwd).max())
         assert np.abs(fwd - fd).max() <= 1e-4 * np.abs(fd).max()
         assert np.abs(fwd).max() > 1e-3  # not trivially zero

@@ -25,7 +25,8 @@ def explicit_ellipse(n, centre=(300.3, 210.7), axes=(60.0, 35.0), angle=0.4, pha
     t = phase + 2 * np.pi * np.arange(n) / n
     c, s = np.cos(angle), np.sin(angle)
     R = np.array([[c, -s], [s, c]])
-    pts = np.asarray(centre) + (R @ (np.asarray(axes)[:, None] * np.stack([np.cos(t), np.sin(t)]))).T
+    unit = np.stack([np.cos(t), np.sin(t)])
+    pts = np.asarray(centre) + (R @ (np.asarray(axes)[:, None] * unit)).T
     A = R @ np.diag(1 / np.asarray(axes) ** 2) @ R.T
     return pts, np.array([centre[0], centre[1], A[0, 0], A[0, 1], A[1, 1]])
 
@@ -92,7 +93,8 @@ def test_fit_exact_on_noise_free_ellipse():
     np.testing.assert_allclose(normalised.mean(axis=0), 0, atol=1e-12)
     np.testing.assert_allclose(np.sqrt(np.mean(np.sum(normalised**2, 1))), np.sqrt(2), rtol=1e-12)
     # The information is that of the normalised Sampson residuals: UᵀU = JᵀJ.
-    _, jac = sampson_residuals(fit.ellipse, jnp.asarray(normalised[:, 0]), jnp.asarray(normalised[:, 1]))
+    xn, yn = jnp.asarray(normalised[:, 0]), jnp.asarray(normalised[:, 1])
+    _, jac = sampson_residuals(fit.ellipse, xn, yn)
     U = np.asarray(fit.sqrt_info)
     np.testing.assert_allclose(np.tril(U, -1), 0, atol=0)
     np.testing.assert_allclose(U.T @ U, np.asarray(jac.T @ jac), rtol=1e-10)
