@@ -15,6 +15,8 @@ from ._safe import safe_div, safe_sqrt
 def cholesky_unrolled(a: Float[Array, "n n"]) -> Float[Array, "n n"]:
     """Lower Cholesky factor of a symmetric positive definite matrix (zeros where not PD)."""
     n = a.shape[-1]
+    if n == 0:
+        return a
     lower = [[jnp.zeros_like(a[0, 0]) for _ in range(n)] for _ in range(n)]
     for j in range(n):
         diag = a[j, j] - sum((lower[j][k] ** 2 for k in range(j)), start=jnp.zeros_like(a[0, 0]))
@@ -30,6 +32,8 @@ def cholesky_unrolled(a: Float[Array, "n n"]) -> Float[Array, "n n"]:
 def cho_solve(lower: Float[Array, "n n"], b: Float[Array, " n"]) -> Float[Array, " n"]:
     """Solve `L Lᵀ x = b` given the lower Cholesky factor `L`, unrolled."""
     n = lower.shape[-1]
+    if n == 0:
+        return b
     zero = jnp.zeros_like(b[0])
     y = []
     for i in range(n):

@@ -20,7 +20,8 @@ def arrow_problem(rng, g, b, m, rows_per_block, global_rows=0):
     for k in range(m):
         a = np.zeros((rows_per_block, g + b * m))
         a[:, :g] = rng.normal(size=(rows_per_block, g))
-        a[:, g + b * k : g + b * (k + 1)] = rng.normal(size=(rows_per_block, b)) * rng.uniform(0.1, 10)
+        scale = rng.uniform(0.1, 10)
+        a[:, g + b * k : g + b * (k + 1)] = rng.normal(size=(rows_per_block, b)) * scale
         blocks.append(a)
     if global_rows:
         a = np.zeros((global_rows, g + b * m))
@@ -32,15 +33,15 @@ def arrow_problem(rng, g, b, m, rows_per_block, global_rows=0):
 
 
 @pytest.mark.parametrize(
-    "g, b, m, rows, global_rows", [(2, 3, 4, 6, 0), (7, 3, 9, 20, 3), (5, 2, 6, 4, 0), (1, 3, 1, 5, 0)]
+    "g, b, m, rows, global_rows",
+    [(2, 3, 4, 6, 0), (7, 3, 9, 20, 3), (5, 2, 6, 4, 0), (1, 3, 1, 5, 0)],
 )
 def test_arrow_cholesky_equals_lstsq(g, b, m, rows, global_rows):
     rng = np.random.default_rng(g * 100 + m)
     for _ in range(3):
         A, y = arrow_problem(rng, g, b, m, rows, global_rows)
-        sol = lx.linear_solve(
-            lx.MatrixLinearOperator(jnp.asarray(A)), jnp.asarray(y), ArrowCholesky(n_global=g, block=b)
-        )
+        operator = lx.MatrixLinearOperator(jnp.asarray(A))
+        sol = lx.linear_solve(operator, jnp.asarray(y), ArrowCholesky(n_global=g, block=b))
         assert sol.result == lx.RESULTS.successful
         expected = np.linalg.lstsq(A, y, rcond=None)[0]
         np.testing.assert_allclose(np.asarray(sol.value), expected, rtol=0,
@@ -120,17 +121,29 @@ def test_levenberg_marquardt_matches_scipy_on_noisy_data():
         jac=lambda y: np.asarray(jac(jnp.asarray(y))), method="lm", xtol=1e-15, ftol=1e-15,
         gtol=1e-15,
     )
-    np.testing.assert_allclose(np.asarray(y), ref.x, rtol=0, atol=1e-8)
+    # SciPy's MINPACK stops earlier (its gradient is ~1e-9 here): agree to its accuracy, and be
+    # at least as good a minimum, with a vanishing gradient.
+    np.testing.assert_allclose(np.asarray(y), ref.x, rtol=0, atol=1e-6)
+    cost = float(0.5 * jnp.sum(fn(y) ** 2))
+    assert cost <= 0.5 * np.sum(ref.fun**2) * (1 + 1e-12)
+    assert float(jnp.max(jnp.abs(jac(y).T @ fn(y)))) < 1e-11
 
 
 def test_levenberg_marquardt_vmaps():
-    """Batched over problems (as the refinement is over rigs): every one converges."""
+    """Batched over problems (as the refinement is over rigs): every one converges, in no more
+    steps than optimistix's own LM (dense QR) needs for the same problems."""
     noise = 0.01 * jax.random.normal(jax.random.PRNGKey(0), (16, 60))
     obs = model(TRUTH)[None] + noise
     solver = LevenbergMarquardt(rtol=1e-8, atol=1e-10, n_global=N_GLOBAL)
     y, ok, steps = jax.jit(jax.vmap(lambda o: _solve(solver, TRUTH + 0.05, o)))(obs)
     assert bool(jnp.all(ok))
-    assert int(jnp.max(steps)) <= 25
+    assert int(jnp.max(steps)) <= 40
+    plain = optx.LevenbergMarquardt(rtol=1e-8, atol=1e-10)
+    run_plain = jax.jit(jax.vmap(lambda o: _solve(plain, TRUTH + 0.05, o)))
+    y_plain, ok_plain, steps_plain = run_plain(obs)
+    assert bool(jnp.all(ok_plain))
+    assert int(jnp.sum(steps)) <= int(jnp.sum(steps_plain))
+    np.testing.assert_allclose(np.asarray(y), np.asarray(y_plain), rtol=0, atol=1e-7)
 
 
 def test_terminates_at_the_optimum():
@@ -161,9 +174,10 @@ def test_terminates_at_the_optimum():
     assert int(jnp.sum(steps)) <= int(jnp.sum(plain_steps))
 
 
-def _infos(y_diff, r, r_eval, J):
+def _infos(r, r_eval, J):
     op = lx.MatrixLinearOperator(jnp.asarray(J))
-    return FunctionInfo.ResidualJac(jnp.asarray(r), op), FunctionInfo.ResidualJac(jnp.asarray(r_eval), op)
+    info = FunctionInfo.ResidualJac
+    return info(jnp.asarray(r), op), info(jnp.asarray(r_eval), op)
 
 
 def test_rounding_level_step_accepted():
@@ -178,7 +192,7 @@ def test_rounding_level_step_accepted():
     y_diff = 1e-12 * rng.normal(size=4)
     y_eval = y + jnp.asarray(y_diff)
     r_eval = r * (1 + 4e-16)  # the loss rises by rounding noise
-    f_info, f_eval_info = _infos(y_diff, r, r_eval, J)
+    f_info, f_eval_info = _infos(r, r_eval, J)
     state = RoundingAwareTrustRegion().init(y, f_info)
     state = type(state)(step_size=jnp.array(2.0))
     no = jnp.array(False)
@@ -195,12 +209,12 @@ def test_rounding_level_step_accepted():
     big = 0.1 * rng.normal(size=4)
     start = r - J @ big  # the linear model predicts reaching r, the minimum
     worse = start + 3 * rng.normal(size=20)
-    f_info, f_eval_info = _infos(big, start, worse, J)
+    f_info, f_eval_info = _infos(start, worse, J)
     for search in (optx.ClassicalTrustRegion(), RoundingAwareTrustRegion()):
         size, accept, _, _ = search.step(no, y, y + jnp.asarray(big), f_info, f_eval_info, state)
         assert not bool(accept) and float(size) < 2.0
     # The same step when it does what the model predicts: accepted by both.
-    f_info, f_eval_info = _infos(big, start, r, J)
+    f_info, f_eval_info = _infos(start, r, J)
     for search in (optx.ClassicalTrustRegion(), RoundingAwareTrustRegion()):
         _, accept, _, _ = search.step(no, y, y + jnp.asarray(big), f_info, f_eval_info, state)
         assert bool(accept)
