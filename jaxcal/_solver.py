@@ -108,7 +108,7 @@ class RoundingAwareTrustRegion(optx.ClassicalTrustRegion):
         predicted = self.predict_reduction(y_diff, f_info)
         f_min = f_info.as_min()
         eps = jnp.finfo(jnp.result_type(f_min)).eps
-        negligible = -predicted <= 64 * eps * jnp.abs(f_min)
+        negligible = jnp.abs(predicted) <= 64 * eps * jnp.abs(f_min)
         kept = jnp.where(negligible, state.step_size, step_size).astype(state.step_size.dtype)
         keep = type(new_state)(step_size=kept)
         return keep.step_size, accept | negligible, result, keep
