@@ -73,17 +73,25 @@ def main(argv=None):
     agree = np.abs(k_jax - k_numpy)[ok].max(axis=(1, 2)) if ok.any() else np.array([np.nan])
     fx_err = np.abs(np.asarray(cals.K[:, 0, 0] - rigs.K[:, 0, 0]))
 
-    print(f"linear calibration ({args.method}, planes='all'), {args.rigs} rigs of 3 x 3 x 200 "
-          f"points, sigma 0.5 px, float64, {jax.devices()[0].platform}")
+    print(
+        f"linear calibration ({args.method}, planes='all'), {args.rigs} rigs of 3 x 3 x 200 "
+        f"points, sigma 0.5 px, float64, {jax.devices()[0].platform}"
+    )
     print(f"{'path':44s} {'rigs/s':>10s} {'ratio':>8s}")
     print(f"{'jaxcal.calibrate_batch (jit, vmap)':44s} {rate_jax:10.0f} {1.0:8.2f}")
-    print(f"{'NumPy per-rig loop, same algorithm':44s} {rate_numpy:10.0f} "
-          f"{rate_numpy / rate_jax:8.3f}")
-    print(f"{'cv2.fitEllipseDirect loop, 9 fits per rig':44s} {rate_cv2:10.0f} "
-          f"{rate_cv2 / rate_jax:8.3f}")
+    print(
+        f"{'NumPy per-rig loop, same algorithm':44s} {rate_numpy:10.0f} "
+        f"{rate_numpy / rate_jax:8.3f}"
+    )
+    print(
+        f"{'cv2.fitEllipseDirect loop, 9 fits per rig':44s} {rate_cv2:10.0f} "
+        f"{rate_cv2 / rate_jax:8.3f}"
+    )
     print(f"speed-up over the NumPy loop: {rate_jax / rate_numpy:.1f}x")
-    print(f"status OK: {float(jnp.mean(cals.status == 0)):.3f} of rigs; median |fx error| "
-          f"{np.median(fx_err):.2f} px")
+    print(
+        f"status OK: {float(jnp.mean(cals.status == 0)):.3f} of rigs; median |fx error| "
+        f"{np.median(fx_err):.2f} px"
+    )
     print(f"max |K_jax - K_numpy| over the {n_loop} loop rigs: median {np.median(agree):.2e} px")
 
 

@@ -102,15 +102,21 @@ def main(argv=None):
         "jaxcal": np.asarray(cals.K[:n_loop]) - truth,
         "scipy": k_scipy - truth,
     }
-    print(f"refinement, {args.rigs} rigs of 3 x 3 x 200 points, sigma 0.5 px, float64, "
-          f"{jax.devices()[0].platform}")
+    print(
+        f"refinement, {args.rigs} rigs of 3 x 3 x 200 points, sigma 0.5 px, float64, "
+        f"{jax.devices()[0].platform}"
+    )
     print(f"{'path':52s} {'rigs/s':>9s} {'ratio':>7s}")
     print(f"{'jaxcal.calibrate_batch(refine=True), jit + vmap':52s} {rate_jax:9.1f} {1.0:7.2f}")
-    print(f"{'scipy least_squares(lm) loop, per-point problem':52s} {rate_scipy:9.1f} "
-          f"{rate_scipy / rate_jax:7.3f}")
+    print(
+        f"{'scipy least_squares(lm) loop, per-point problem':52s} {rate_scipy:9.1f} "
+        f"{rate_scipy / rate_jax:7.3f}"
+    )
     print(f"speed-up over the SciPy loop: {rate_jax / rate_scipy:.1f}x")
-    print(f"status OK: {float(jnp.mean(cals.status == 0)):.3f}; RMS error over the {n_loop} "
-          "loop rigs (px):")
+    print(
+        f"status OK: {float(jnp.mean(cals.status == 0)):.3f}; RMS error over the {n_loop} "
+        "loop rigs (px):"
+    )
     for name, (i, j) in {"fx": (0, 0), "fy": (1, 1), "u0": (0, 2), "v0": (1, 2)}.items():
         row = "  ".join(f"{k} {np.sqrt(np.mean(e[ok, i, j] ** 2)):6.3f}" for k, e in err.items())
         print(f"  {name}: {row}")

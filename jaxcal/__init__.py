@@ -16,10 +16,10 @@ from ._conic import pole as pole
 from ._conic import sampson_distance as sampson_distance
 from ._distortion import distort as distort
 from ._distortion import project as project
-from ._refine import CramerRao as CramerRao
-from ._refine import crlb as crlb
 from ._pencil import generalized_eigenvalues as generalized_eigenvalues
 from ._pencil import vanishing_point as vanishing_point
+from ._refine import CramerRao as CramerRao
+from ._refine import crlb as crlb
 from ._sphere import centre_from_conic as centre_from_conic
 from ._sphere import cone_from_conic as cone_from_conic
 from ._sphere import sphere_conic as sphere_conic

@@ -26,7 +26,6 @@ from ._conic import (
     sampson_distance,
     similarity,
 )
-from ._safe import safe_sqrt
 from ._linear import intrinsics_from_omega, linear_constraints, omega_basis, solve_omega
 from ._refine import (
     PARAMETER_NAMES,
@@ -38,6 +37,7 @@ from ._refine import (
     prepare,
 )
 from ._refine import refine as refine_rig
+from ._safe import safe_sqrt
 from ._sphere import centre_from_conic, sphere_conic
 from ._status import SPHERE_FAULTS, Status
 
@@ -275,7 +275,9 @@ def _generic_camera(moments, usable, pp):
     total = jnp.maximum(jnp.sum(count), 1.0)
     centroid = jnp.sum(count[..., None] * moments.centroid, axis=(0, 1)) / total
     centre = centroid if pp is None else pp
-    reach = jnp.max(jnp.where(usable, jnp.sqrt(jnp.sum((moments.centroid - centre[None, None]) ** 2, -1)), 0.0))
+    reach = jnp.max(
+        jnp.where(usable, jnp.sqrt(jnp.sum((moments.centroid - centre[None, None]) ** 2, -1)), 0.0)
+    )
     f = jnp.maximum(2 * reach, 1.0)
     zero, one = jnp.zeros_like(f), jnp.ones_like(f)
     return jnp.array([[f, zero, centre[0]], [zero, f, centre[1]], [zero, zero, one]])
@@ -300,8 +302,11 @@ def _rms_px(q, points, use, K, dist, distortion: bool):
 
 def _undetermined(K, std):
     """Whether a focal length's relative standard deviation exceeds the threshold."""
-    flags = [std[n] > UNDETERMINED_RELATIVE_STD * K[i, i] for i, n in ((0, "fx"), (1, "fy")) if n in std]
+    flags = [
+        std[n] > UNDETERMINED_RELATIVE_STD * K[i, i] for i, n in ((0, "fx"), (1, "fy")) if n in std
+    ]
     return jnp.any(jnp.stack(flags)) if flags else jnp.array(False)
+
 
 _STATIC = ("method", "planes", "constraints", "refine", "distortion")
 
@@ -409,7 +414,11 @@ def _raise_for_status(cal: Calibration, planes: str) -> None:
             "each plane gives 2 constraints and needs 2 other sphere images; calibration needs "
             "3 planes (5 unknowns), 2 with zero skew, 1 with zero skew and a known principal "
             "point"
-            + ("; planes='first' gives one plane per view of 3 spheres" if planes == "first" else "")
+            + (
+                "; planes='first' gives one plane per view of 3 spheres"
+                if planes == "first"
+                else ""
+            )
         ),
         Status.DEGENERATE_CONFIGURATION: (
             "the sphere images do not determine ω (sphere centres collinear with the camera "
@@ -479,7 +488,15 @@ def calibrate(
     pts, m = _as_points(points, mask, batch=False)
     (pp, _), (r, _), (k, _) = _check_extras(pts, principal_point, radii, K, batch=False)
     cal = _calibrate_one(
-        pts, m, pp, r, k, method=method, planes=planes, constraints=constraints, refine=refine,
+        pts,
+        m,
+        pp,
+        r,
+        k,
+        method=method,
+        planes=planes,
+        constraints=constraints,
+        refine=refine,
         distortion=distortion,
     )
     _raise_for_status(cal, planes)
@@ -495,8 +512,10 @@ def _undetermined_message(cal: Calibration) -> str:
         if name in cal.std:
             rel = float(cal.std[name]) / float(cal.K[i, i])
             if rel > UNDETERMINED_RELATIVE_STD:
-                parts.append(f"{name} = {float(cal.K[i, i]):.1f} ± {float(cal.std[name]):.1f} px "
-                             f"({100 * rel:.0f} %)")
+                parts.append(
+                    f"{name} = {float(cal.K[i, i]):.1f} ± {float(cal.std[name]):.1f} px "
+                    f"({100 * rel:.0f} %)"
+                )
     return (
         "UNDETERMINED: the sphere contours do not determine the focal length: "
         + ", ".join(parts)
@@ -530,6 +549,15 @@ def calibrate_batch(
     pts, m = _as_points(points, mask, batch=True)
     (pp, pp_axis), (r, r_axis), (k, k_axis) = _check_extras(pts, principal_point, radii, K, True)
     return _calibrate_many(
-        pts, m, pp, r, k, (pp_axis, r_axis, k_axis), method=method, planes=planes,
-        constraints=constraints, refine=refine, distortion=distortion,
+        pts,
+        m,
+        pp,
+        r,
+        k,
+        (pp_axis, r_axis, k_axis),
+        method=method,
+        planes=planes,
+        constraints=constraints,
+        refine=refine,
+        distortion=distortion,
     )

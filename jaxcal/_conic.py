@@ -136,14 +136,14 @@ def intersect_line_conic(
     root = safe_sqrt(jnp.abs(disc))
     is_real = disc >= 0
     base = b22 * u - b12 * w
-    real = jnp.where(is_real, jnp.stack([base + root * w, base - root * w]), jnp.stack([base, base]))
+    real = jnp.where(
+        is_real, jnp.stack([base + root * w, base - root * w]), jnp.stack([base, base])
+    )
     imag = jnp.where(is_real, 0.0, jnp.stack([root * w, -root * w]))
     return real, imag, is_real
 
 
-def sampson_distance(
-    conic: Float[Array, "3 3"], points: Float[Array, "N 2"]
-) -> Float[Array, " N"]:
+def sampson_distance(conic: Float[Array, "3 3"], points: Float[Array, "N 2"]) -> Float[Array, " N"]:
     """First-order geometric distance in pixels of each point to a conic, signed (+ inside).
 
     `mᵀCm / |∇(mᵀCm)|`, written as elementwise polynomials (several times faster under `vmap`

@@ -44,7 +44,9 @@ def null_vector3(m: Float[Array, "*batch 3 3"]) -> Float[Array, "*batch 3"]:
     return v / safe_sqrt(n2)[..., None]
 
 
-def pencil_cubic(a: Float[Array, "*batch 3 3"], b: Float[Array, "*batch 3 3"]) -> Float[Array, "*batch 4"]:
+def pencil_cubic(
+    a: Float[Array, "*batch 3 3"], b: Float[Array, "*batch 3 3"]
+) -> Float[Array, "*batch 4"]:
     """Coefficients `(c0, c1, c2, c3)` of `det(a − λ b) = c0 + c1 λ + c2 λ² + c3 λ³`, exactly.
 
     From `det(a + t b) = det a + t tr(adj(a) b) + t² tr(a adj(b)) + t³ det b`.

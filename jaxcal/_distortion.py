@@ -10,12 +10,16 @@ import jax.numpy as jnp
 from jaxtyping import Array, Bool, Float
 
 
-def to_pixels(normalised: Float[Array, "*batch 2"], K: Float[Array, "3 3"]) -> Float[Array, "*batch 2"]:
+def to_pixels(
+    normalised: Float[Array, "*batch 2"], K: Float[Array, "3 3"]
+) -> Float[Array, "*batch 2"]:
     """Pixels `K (x, 1)` of normalised image coordinates."""
     return normalised @ K[:2, :2].T + jnp.broadcast_to(K[:2, 2], normalised.shape)
 
 
-def distort(normalised: Float[Array, "*batch 2"], dist: Float[Array, "2"]) -> Float[Array, "*batch 2"]:
+def distort(
+    normalised: Float[Array, "*batch 2"], dist: Float[Array, "2"]
+) -> Float[Array, "*batch 2"]:
     """Apply radial distortion to normalised image coordinates."""
     r2 = jnp.sum(normalised**2, axis=-1, keepdims=True)
     return normalised * (1 + dist[0] * r2 + dist[1] * r2 * r2)

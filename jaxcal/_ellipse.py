@@ -58,7 +58,9 @@ def sampson_residuals(
     df = [-2 * w1, -2 * w2, d1 * d1, 2 * d1 * d2, d2 * d2]
     wdw = [-(w1 * a11 + w2 * a12), -(w1 * a12 + w2 * a22), w1 * d1, w1 * d2 + w2 * d1, w2 * d2]
     ratio = safe_div(2 * r, nw)
-    jac = jnp.stack([safe_div(dfi - ratio * wi, g) for dfi, wi in zip(df, wdw)], axis=-1)
+    jac = jnp.stack(
+        [safe_div(dfi - ratio * wi, g) for dfi, wi in zip(df, wdw, strict=True)], axis=-1
+    )
     return r, jac
 
 
@@ -117,5 +119,6 @@ def fit_ellipse_geometric(
     e = jax.lax.fori_loop(0, steps, step, e)
     r, jtj, _ = normal_equations(e)
     sqrt_info = cholesky_unrolled(jtj).T
-    return EllipseFit(e, sqrt_info, jnp.sum(r * r) / scale**2, moments.count, moments.centroid,
-                      scale)
+    return EllipseFit(
+        e, sqrt_info, jnp.sum(r * r) / scale**2, moments.count, moments.centroid, scale
+    )

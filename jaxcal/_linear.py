@@ -163,8 +163,8 @@ def icp_rows(
 
     **Returns:**
 
-    `(rows, ok)`, the pair of unit norm together; not ok where the line meets the conic in real points
-    (possible only under heavy noise).
+    `(rows, ok)`, the pair of unit norm together; not ok where the line meets the conic in real
+    points (possible only under heavy noise).
     """
     real, imag, is_real = intersect_line_conic(line, conic)
     re, im = real[0], imag[0]

@@ -27,10 +27,10 @@ from jaxtyping import Array, Bool, Float
 
 from ._conic import fit_conic, similarity
 from ._distortion import distortion_jacobian, to_pixels, undistort
-from ._solver import ArrowCholesky, LevenbergMarquardt
 from ._ellipse import EllipseFit, ellipse_from_matrix, fit_ellipse_geometric
 from ._safe import safe_div, safe_sqrt
 from ._small import cholesky_solve_unrolled
+from ._solver import ArrowCholesky, LevenbergMarquardt
 from ._sphere import cone_from_conic, cone_matrix, inverse_intrinsics
 
 PARAMETER_NAMES = ("fx", "fy", "skew", "u0", "v0", "k1", "k2")
@@ -51,8 +51,14 @@ class Layout(NamedTuple):
     """Residuals per contour point (always with distortion) instead of ellipse statistics."""
 
     @classmethod
-    def make(cls, constraints, principal_point_known: bool, K_known: bool, distortion: bool,
-             per_point: bool = False):
+    def make(
+        cls,
+        constraints,
+        principal_point_known: bool,
+        K_known: bool,
+        distortion: bool,
+        per_point: bool = False,
+    ):
         per_point = per_point or distortion
         if K_known:
             return cls((), distortion, per_point)
@@ -145,13 +151,16 @@ def point_geometry(points, K, dist) -> PointGeometry:
     jd = distortion_jacobian(undistorted, dist)
     # (J_Dᵀ)⁻¹ for 2 × 2, elementwise.
     det = jd[..., 0, 0] * jd[..., 1, 1] - jd[..., 0, 1] * jd[..., 1, 0]
-    jd_inv_t = jnp.stack(
-        [
-            jnp.stack([jd[..., 1, 1], -jd[..., 1, 0]], axis=-1),
-            jnp.stack([-jd[..., 0, 1], jd[..., 0, 0]], axis=-1),
-        ],
-        axis=-2,
-    ) / det[..., None, None]
+    jd_inv_t = (
+        jnp.stack(
+            [
+                jnp.stack([jd[..., 1, 1], -jd[..., 1, 0]], axis=-1),
+                jnp.stack([-jd[..., 0, 1], jd[..., 0, 0]], axis=-1),
+            ],
+            axis=-2,
+        )
+        / det[..., None, None]
+    )
     a_inv_t = inverse_intrinsics(K)[:2, :2].T
     return PointGeometry(undistorted, a_inv_t @ jd_inv_t, converged)
 
@@ -349,7 +358,11 @@ def init_distortion(points, weight, usable, K, *, max_steps: int = 50):
     fn = lambda d, args: cone_angle_residuals(d, points, weight, usable, K)  # noqa: E731
     solver = optx.LevenbergMarquardt(rtol=1e-6, atol=1e-9)
     sol = optx.least_squares(
-        fn, solver, jnp.zeros(2, K.dtype), max_steps=max_steps, throw=False,
+        fn,
+        solver,
+        jnp.zeros(2, K.dtype),
+        max_steps=max_steps,
+        throw=False,
         adjoint=optx.ImplicitAdjoint(),
     )
     return sol.value, sol.result == optx.RESULTS.successful
@@ -403,8 +416,13 @@ def crlb(
     layout = Layout.make(constraints, principal_point, K_known, distortion, per_point=True)
     fits = jax.vmap(fit_ellipse_geometric)(points.reshape(m, n_points, 2))
     data = RefineData(
-        points.reshape(m, n_points, 2), jnp.ones((m, n_points), dtype), jnp.ones(m, bool),
-        fits, q, K, dist,
+        points.reshape(m, n_points, 2),
+        jnp.ones((m, n_points), dtype),
+        jnp.ones(m, bool),
+        fits,
+        q,
+        K,
+        dist,
     )
     y = jnp.zeros(layout.size + 3 * m, dtype)
     cov = noise_px**2 * camera_covariance(y, data, layout)

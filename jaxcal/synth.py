@@ -210,10 +210,22 @@ def random_rig(
     k_cam, k_layout, k_points = jax.random.split(key, 3)
     K = random_intrinsics(k_cam, image_size, dtype=dtype) if K is None else jnp.asarray(K, dtype)
     centres, ok = random_spheres(
-        k_layout, K, n_views, n_spheres, radii=radii, image_size=image_size,
+        k_layout,
+        K,
+        n_views,
+        n_spheres,
+        radii=radii,
+        image_size=image_size,
         image_radius=image_radius,
     )
     return make_rig(
-        k_points, K, centres, radii, n_points, noise_px=noise_px, dist=dist,
-        image_size=image_size, ok=ok,
+        k_points,
+        K,
+        centres,
+        radii,
+        n_points,
+        noise_px=noise_px,
+        dist=dist,
+        image_size=image_size,
+        ok=ok,
     )
