@@ -97,19 +97,6 @@ def _rig_frame(moments: ContourMoments, usable, principal_point):
     return similarity(origin, jnp.sqrt(2.0) / safe_sqrt(spread))
 
 
-def _similarity_inverse(h):
-    """Inverse of `[[s, 0, tx], [0, s, ty], [0, 0, 1]]`."""
-    inv_scale = 1 / h[0, 0]
-    zero, one = jnp.zeros_like(inv_scale), jnp.ones_like(inv_scale)
-    return jnp.array(
-        [
-            [inv_scale, zero, -h[0, 2] * inv_scale],
-            [zero, inv_scale, -h[1, 2] * inv_scale],
-            [zero, zero, one],
-        ]
-    )
-
-
 def _enforce_constraints(K, constraints, principal_point):
     """Make constrained entries of K exact (the linear solve leaves them at rounding level)."""
     if "zero_skew" in constraints or "unit_aspect" in constraints:
@@ -252,7 +239,7 @@ def _linear_intrinsics(moments, conics, usable, pp, method, planes, constraints)
     """K by the linear ICP / OVP method in the rig's normalised frame, and its status."""
     dtype = conics.dtype
     frame = _rig_frame(moments, usable, pp)
-    frame_inv = _similarity_inverse(frame)
+    frame_inv = similarity(frame[:2, 2], 1 / frame[0, 0])
     conics_n = jax.vmap(jax.vmap(normalize_conic))(frame_inv.T @ conics @ frame_inv)
     basis = jnp.asarray(omega_basis(constraints, pp is not None), dtype)
     rows, weights, n_planes = linear_constraints(conics_n, usable, method, planes)

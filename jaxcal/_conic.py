@@ -158,18 +158,11 @@ def sampson_distance(conic: Float[Array, "3 3"], points: Float[Array, "N 2"]) ->
     return safe_div(value, 2 * safe_sqrt(gx * gx + gy * gy))
 
 
-def hartley_transform(
-    points: Float[Array, "N 2"], weights: Float[Array, " N"]
-) -> Float[Array, "3 3"]:
-    """Similarity `H` taking the weighted centroid to 0 and the RMS distance to it to √2."""
-    total = jnp.maximum(jnp.sum(weights), 1.0)
-    centroid = jnp.sum(weights[:, None] * points, axis=0) / total
-    spread = jnp.sum(weights * jnp.sum((points - centroid) ** 2, axis=-1)) / total
-    return similarity(centroid, jnp.sqrt(2.0) / safe_sqrt(spread))
-
-
 def similarity(centre: Float[Array, "2"], scale: Float[Array, ""]) -> Float[Array, "3 3"]:
-    """`[[s, 0, −s cx], [0, s, −s cy], [0, 0, 1]]`: `centre` to the origin, then scaled by `s`."""
+    """`[[s, 0, −s cx], [0, s, −s cy], [0, 0, 1]]`: `centre` to the origin, then scaled by `s`.
+
+    Its inverse is `similarity(−s c, 1 / s)`; Hartley normalisation is `similarity(centroid,
+    √2 / RMS distance)`."""
     scale = jnp.where(jnp.isfinite(scale) & (scale > 0), scale, 1.0)
     zero, one = jnp.zeros_like(scale), jnp.ones_like(scale)
     return jnp.array(

@@ -1,6 +1,7 @@
 """The `jaxcal` command line.
 
     jaxcal demo [--views 3] [--spheres 3] [--points 200] [--noise 0.5] [--seed 0] [--method icp]
+                [--refine] [--constraint zero_skew] ...
 
 `demo` makes a synthetic rig with a known camera, calibrates it and prints the result against
 the truth. Messages go to standard error, results to standard output.
@@ -30,12 +31,18 @@ def _demo(args) -> int:
         f"noise {args.noise} px, method {args.method}",
         file=sys.stderr,
     )
-    cal = jaxcal.calibrate(rig.points, rig.mask, method=args.method, constraints=args.constraint)
+    cal = jaxcal.calibrate(
+        rig.points, rig.mask, method=args.method, constraints=args.constraint, refine=args.refine
+    )
     truth, est = np.asarray(rig.K), np.asarray(cal.K)
     names = [("fx", 0, 0), ("fy", 1, 1), ("skew", 0, 1), ("u0", 0, 2), ("v0", 1, 2)]
-    print(f"{'':6s}{'true':>12s}{'estimated':>12s}{'error':>10s}")
+    header = f"{'':6s}{'true':>12s}{'estimated':>12s}{'error':>10s}"
+    print(header + (f"{'1-sigma':>10s}" if cal.std else ""))
     for name, i, j in names:
-        print(f"{name:6s}{truth[i, j]:12.3f}{est[i, j]:12.3f}{est[i, j] - truth[i, j]:10.3f}")
+        row = f"{name:6s}{truth[i, j]:12.3f}{est[i, j]:12.3f}{est[i, j] - truth[i, j]:10.3f}"
+        if name in cal.std:
+            row += f"{float(cal.std[name]):10.3f}"
+        print(row)
     print(f"status {cal.status.name}, RMS contour residual {float(cal.rms_px):.3f} px")
     return 0
 
@@ -54,6 +61,9 @@ def main(argv=None) -> int:
     demo.add_argument("--noise", type=float, default=0.5, help="pixel noise sigma (default 0.5)")
     demo.add_argument("--seed", type=int, default=0, help="random seed")
     demo.add_argument("--method", choices=["icp", "ovp"], default="icp")
+    demo.add_argument(
+        "--refine", action="store_true", help="refine by Levenberg-Marquardt, with 1-sigma values"
+    )
     demo.add_argument(
         "--constraint",
         action="append",
