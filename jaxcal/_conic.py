@@ -210,12 +210,18 @@ def contour_moments(
     return ContourMoments(count, centroid, jnp.stack([jnp.sum(t) for t in terms]))
 
 
+def hartley_scale(moments: ContourMoments) -> Float[Array, ""]:
+    """Scale taking a contour's RMS distance to its centroid to √2 (1 for a single point)."""
+    n = jnp.maximum(moments.count, 1.0)
+    spread = (moments.central[_MOMENT_INDEX[2, 0]] + moments.central[_MOMENT_INDEX[0, 2]]) / n
+    return jnp.sqrt(2.0) / jnp.where(spread > 0, jnp.sqrt(jnp.where(spread > 0, spread, 1.0)), 1.0)
+
+
 def fit_conic_from_moments(moments: ContourMoments) -> Float[Array, "3 3"]:
     """The direct ellipse fit of `fit_conic` from a contour's moments."""
     count, centroid, central = moments
     n = jnp.maximum(count, 1.0)
-    spread = (central[_MOMENT_INDEX[2, 0]] + central[_MOMENT_INDEX[0, 2]]) / n
-    scale = jnp.sqrt(2.0) / jnp.where(spread > 0, jnp.sqrt(jnp.where(spread > 0, spread, 1.0)), 1.0)
+    scale = hartley_scale(moments)
     # Moments of the Hartley-normalised points (centroid 0, RMS distance √2), divided by n.
     norm = {(0, 0): jnp.ones_like(n)}
     for power, i in _MOMENT_INDEX.items():

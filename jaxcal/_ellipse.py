@@ -15,7 +15,7 @@ import jax
 import jax.numpy as jnp
 from jaxtyping import Array, Bool, Float
 
-from ._conic import contour_moments, fit_conic_from_moments, similarity
+from ._conic import contour_moments, fit_conic_from_moments, hartley_scale, similarity
 from ._safe import safe_div, safe_sqrt
 from ._small import cholesky_solve_unrolled, cholesky_unrolled
 
@@ -80,6 +80,16 @@ class EllipseFit(NamedTuple):
     scale: Float[Array, ""]
 
 
+def _frame_inverse(centroid, scale):
+    """Pixels from the normalised frame `x_n = scale (x − centroid)`."""
+    return similarity(-centroid * scale, 1 / scale)
+
+
+def fit_frame_inverse(fit: EllipseFit) -> Float[Array, "3 3"]:
+    """Pixels from a fit's normalised frame."""
+    return _frame_inverse(fit.centroid, fit.scale)
+
+
 def fit_ellipse_geometric(
     points: Float[Array, "N 2"], mask: Bool[Array, " N"] | None = None, steps: int = 3
 ) -> EllipseFit:
@@ -97,10 +107,8 @@ def fit_ellipse_geometric(
     valid = jnp.ones(points.shape[:1], bool) if mask is None else mask
     moments = contour_moments(points, valid)
     conic = fit_conic_from_moments(moments)
-    n = jnp.maximum(moments.count, 1.0)
-    spread = (moments.central[2] + moments.central[4]) / n
-    scale = jnp.sqrt(2.0) / jnp.where(spread > 0, jnp.sqrt(jnp.where(spread > 0, spread, 1.0)), 1.0)
-    h_inv = similarity(-moments.centroid * scale, 1 / scale)
+    scale = hartley_scale(moments)
+    h_inv = _frame_inverse(moments.centroid, scale)
     e = ellipse_from_matrix(h_inv.T @ conic @ h_inv)
     weight = valid.astype(points.dtype)
     x = jnp.where(valid, (points[:, 0] - moments.centroid[0]) * scale, 0.0)

@@ -25,9 +25,9 @@ import lineax as lx
 import optimistix as optx
 from jaxtyping import Array, Bool, Float
 
-from ._conic import fit_conic, similarity
+from ._conic import fit_conic
 from ._distortion import distortion_jacobian, to_pixels, undistort
-from ._ellipse import EllipseFit, ellipse_from_matrix, fit_ellipse_geometric
+from ._ellipse import EllipseFit, ellipse_from_matrix, fit_ellipse_geometric, fit_frame_inverse
 from ._safe import safe_div, safe_sqrt
 from ._small import cholesky_solve_unrolled
 from ._solver import ArrowCholesky, LevenbergMarquardt
@@ -183,15 +183,11 @@ def point_residuals(q, geometry: PointGeometry, weight):
     return weight * safe_div(g, safe_sqrt(gx * gx + gy * gy))
 
 
-def _fit_frame_inverse(fit: EllipseFit):
-    return similarity(-fit.centroid * fit.scale, 1 / fit.scale)
-
-
 def statistics_residuals(q, K, fit: EllipseFit):
     """Whitened difference, in pixels, between the predicted and the fitted ellipse of one
     sphere image: `U (e_pred − e_fit) / scale`, `UᵀU` the fit's information."""
     k_inv = inverse_intrinsics(K)
-    h_inv = _fit_frame_inverse(fit)
+    h_inv = fit_frame_inverse(fit)
     conic = h_inv.T @ (k_inv.T @ cone_matrix(q) @ k_inv) @ h_inv
     return fit.sqrt_info @ (ellipse_from_matrix(conic) - fit.ellipse) / fit.scale
 
