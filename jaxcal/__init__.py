@@ -1,43 +1,62 @@
-"""jaxcal: differentiable camera calibration from images of spheres, in JAX."""
+"""jaxcal: differentiable camera calibration from images of spheres, in JAX.
+
+The pipelines are here: `calibrate` / `calibrate_batch` (one camera), `calibrate_cameras` /
+`calibrate_cameras_batch` (several cameras seeing the same spheres), `calibrate_images` (photos
+of one camera), with `Status` in every result. The pieces they are built from live in
+subpackages: `jaxcal.geometry` (conics, pencils, the sphere model, distortion, poses),
+`jaxcal.refine` (solver, refinement, the Cramér–Rao bound), `jaxcal.synth` (synthetic rigs and
+photos), `jaxcal.photos` (detection, sphere centres, camera files, reports), `jaxcal.studies`
+and `jaxcal.baselines`.
+
+A *rig* is the set of cameras calibrated together with the spheres they see: a one-camera rig
+(its views, as in `calibrate_rig`, `synth.random_rig`, "rigs/s") or a multi-camera rig
+(`calibrate_cameras_rig`, `RigCalibration`, `synth.random_camera_rig`).
+"""
 
 from . import baselines as baselines
+from . import geometry as geometry
+from . import photos as photos
+from . import studies as studies
 from . import synth as synth
 from ._calibrate import Calibration as Calibration
 from ._calibrate import calibrate as calibrate
 from ._calibrate import calibrate_batch as calibrate_batch
 from ._calibrate import calibrate_rig as calibrate_rig
-from ._camera_file import Camera as Camera
-from ._camera_file import load_camera as load_camera
-from ._camera_file import save_camera as save_camera
 from ._cameras import RigCalibration as RigCalibration
 from ._cameras import calibrate_cameras as calibrate_cameras
 from ._cameras import calibrate_cameras_batch as calibrate_cameras_batch
 from ._cameras import calibrate_cameras_rig as calibrate_cameras_rig
-from ._conic import conic_from_ellipse as conic_from_ellipse
-from ._conic import ellipse_from_conic as ellipse_from_conic
-from ._conic import fit_conic as fit_conic
-from ._conic import intersect_line_conic as intersect_line_conic
-from ._conic import is_ellipse as is_ellipse
-from ._conic import normalize_conic as normalize_conic
-from ._conic import polar as polar
-from ._conic import pole as pole
-from ._conic import sampson_distance as sampson_distance
-from ._detect import detect_spheres as detect_spheres
-from ._distortion import distort as distort
-from ._distortion import project as project
-from ._locate import sphere_centre as sphere_centre
-from ._pencil import generalized_eigenvalues as generalized_eigenvalues
-from ._pencil import vanishing_point as vanishing_point
-from ._pose import camera_centres as camera_centres
-from ._pose import rigid_fit as rigid_fit
-from ._pose import rotation_error as rotation_error
-from ._pose import translation_error as translation_error
-from ._refine import CramerRao as CramerRao
-from ._refine import crlb as crlb
-from ._report import write_report as write_report
-from ._sphere import centre_from_conic as centre_from_conic
-from ._sphere import cone_from_conic as cone_from_conic
-from ._sphere import sphere_conic as sphere_conic
+from ._images import CalibrationRun as CalibrationRun
+from ._images import calibrate_images as calibrate_images
+from ._images import locate_images as locate_images
 from ._status import Status as Status
+from .geometry import centre_from_conic as centre_from_conic
+from .geometry import cone_from_conic as cone_from_conic
+from .geometry import conic_from_ellipse as conic_from_ellipse
+from .geometry import distort as distort
+from .geometry import ellipse_from_conic as ellipse_from_conic
+from .geometry import fit_conic as fit_conic
+from .geometry import generalized_eigenvalues as generalized_eigenvalues
+from .geometry import intersect_line_conic as intersect_line_conic
+from .geometry import is_ellipse as is_ellipse
+from .geometry import normalize_conic as normalize_conic
+from .geometry import polar as polar
+from .geometry import pole as pole
+from .geometry import project as project
+from .geometry import rigid_fit as rigid_fit
+from .geometry import rotation_error as rotation_error
+from .geometry import sampson_distance as sampson_distance
+from .geometry import sphere_conic as sphere_conic
+from .geometry import translation_error as translation_error
+from .geometry import vanishing_point as vanishing_point
+from .geometry.pose import camera_centres as camera_centres
+from .photos import Camera as Camera
+from .photos import detect_spheres as detect_spheres
+from .photos import load_camera as load_camera
+from .photos import save_camera as save_camera
+from .photos import sphere_centre as sphere_centre
+from .photos import write_report as write_report
+from .refine import CramerRao as CramerRao
+from .refine import crlb as crlb
 
 __version__ = "0.1.0"

@@ -14,39 +14,35 @@ from collections.abc import Sequence
 import equinox as eqx
 import jax
 import jax.numpy as jnp
-import numpy as np
 from jaxtyping import Array, Bool, Float, Int
 
-from ._conic import (
-    ContourMoments,
-    conic_fit_checks,
-    contour_moments,
-    fit_conic,
-    fit_conic_from_moments,
-    is_ellipse,
-    normalize_conic,
-    sampson_distance,
-    similarity,
+from ._inputs import (
+    as_points,
+    check_extras,
+    check_options,
+    poor_fit_message,
+    raise_for_status,
+    undetermined_message,
 )
-from ._distortion import to_pixels
 from ._linear import intrinsics_from_omega, linear_constraints, omega_basis, solve_omega
-from ._profile import focal_profile, profile_std, with_std
+from ._prepare import generic_camera, prepare_sphere_images, rig_frame
 from ._quality import POOR_FIT_THRESHOLD, fit_excess, per_image_ellipse_ssr
-from ._refine import (
+from ._status import SPHERE_FAULTS, Status
+from .geometry.conic import normalize_conic, sampson_distance, similarity
+from .geometry.distortion import to_pixels
+from .geometry.ellipse import fit_conic
+from .geometry.sphere import centre_from_conic, sphere_conic
+from .refine.profile import focal_profile, profile_std, with_std
+from .refine.refine import (
     PARAMETER_NAMES,
-    UNDETERMINED_RELATIVE_STD,
     Layout,
     init_distortion,
+    is_undetermined,
     point_geometry,
     point_residuals,
     prepare,
 )
-from ._refine import refine as refine_rig
-from ._safe import safe_sqrt
-from ._sphere import centre_from_conic, sphere_conic
-from ._status import SPHERE_FAULTS, Status
-
-MIN_POINTS = 5
+from .refine.refine import refine as refine_rig
 
 
 class Calibration(eqx.Module):
@@ -91,23 +87,6 @@ class Calibration(eqx.Module):
         return tuple(n for n in PARAMETER_NAMES if n in self.std)
 
 
-def _rig_frame(moments: ContourMoments, usable, principal_point):
-    """Similarity taking the rig's pixels to a well-conditioned frame: Hartley normalisation of
-    all used points (centroid to 0, RMS distance √2), from the per-image moments.
-
-    With a known principal point the frame's origin is that point, so that its constraint is
-    ω₁₃ = ω₂₃ = 0 there.
-    """
-    count = jnp.where(usable, moments.count, 0.0)
-    total = jnp.maximum(jnp.sum(count), 1.0)
-    centroid = jnp.sum(count[..., None] * moments.centroid, axis=(0, 1)) / total
-    origin = centroid if principal_point is None else principal_point
-    spread2 = moments.central[..., 2] + moments.central[..., 4]  # Σ x² + Σ y², centred
-    offset2 = jnp.sum((moments.centroid - origin[None, None]) ** 2, axis=-1)
-    spread = jnp.sum(jnp.where(usable, spread2 + count * offset2, 0.0)) / total
-    return similarity(origin, jnp.sqrt(2.0) / safe_sqrt(spread))
-
-
 def _enforce_constraints(K, constraints, principal_point):
     """Make constrained entries of K exact (the linear solve leaves them at rounding level)."""
     if "zero_skew" in constraints or "unit_aspect" in constraints:
@@ -118,31 +97,6 @@ def _enforce_constraints(K, constraints, principal_point):
     if principal_point is not None:
         K = K.at[0, 2].set(principal_point[0]).at[1, 2].set(principal_point[1])
     return K
-
-
-def _collinear(moments: ContourMoments):
-    """Whether a contour's points lie on a line (or coincide): their 2 × 2 scatter is singular.
-
-    The direct fit of collinear points is a degenerate conic that can pass for an ellipse.
-    """
-    c20, c11, c02 = moments.central[..., 2], moments.central[..., 3], moments.central[..., 4]
-    det = c20 * c02 - c11 * c11
-    trace = c20 + c02
-    tol = jnp.maximum(1e-6, 100 * jnp.finfo(c20.dtype).eps)
-    return det <= tol * trace * trace
-
-
-def _sphere_status(points, mask):
-    """Per sphere image: which points are used, and its `Status` before fitting."""
-    finite = jnp.all(jnp.isfinite(points), axis=-1)
-    present = jnp.any(mask, axis=-1)
-    bad = jnp.any(mask & ~finite, axis=-1)
-    use = mask & finite
-    few = jnp.sum(use, axis=-1) < MIN_POINTS
-    status = jnp.where(few, Status.TOO_FEW_POINTS, Status.OK)
-    status = jnp.where(bad, Status.NON_FINITE_INPUT, status)
-    status = jnp.where(present, status, Status.ABSENT)
-    return use & (status == Status.OK)[..., None], status
 
 
 def calibrate_rig(
@@ -164,18 +118,9 @@ def calibrate_rig(
     an int array.
     """
     dtype = points.dtype
-    use, status = _sphere_status(points, mask)
-    pts = jnp.where(use[..., None], points, 0.0)
-    moments = jax.vmap(jax.vmap(contour_moments))(pts, use)
-    conics = jax.vmap(jax.vmap(fit_conic_from_moments))(moments)
-    determined, unconstrained_ellipse = jax.vmap(jax.vmap(conic_fit_checks))(moments)
-    ellipse = jax.vmap(jax.vmap(is_ellipse))(conics) & ~_collinear(moments)
-    ellipse = ellipse & determined & unconstrained_ellipse
-    status = jnp.where((status == Status.OK) & ~ellipse, Status.NOT_AN_ELLIPSE, status)
-    usable = status == Status.OK
-    use = use & usable[..., None]
-    placeholder = jnp.diag(jnp.array([-1.0, -1.0, 1.0], dtype)) / jnp.sqrt(3.0).astype(dtype)
-    conics = jnp.where(usable[..., None, None], conics, placeholder)
+    images = prepare_sphere_images(points, mask)
+    pts, use, status, moments, conics = images
+    usable = images.usable
     pp = None if principal_point is None else jnp.asarray(principal_point, dtype)
     fixed_K = K is not None
     if K is None:
@@ -186,7 +131,9 @@ def calibrate_rig(
             linear_failed = (rig_status == Status.NOT_POSITIVE_DEFINITE) | (
                 rig_status == Status.DEGENERATE_CONFIGURATION
             )
-            K = jnp.where(linear_failed, _generic_camera(moments, usable, pp), K)
+            K = jnp.where(
+                linear_failed, generic_camera(moments.count, moments.centroid, usable, pp), K
+            )
             rig_status = jnp.where(linear_failed, Status.OK, rig_status)
     else:
         K = jnp.asarray(K, dtype)
@@ -256,7 +203,7 @@ def calibrate_rig(
             stalled = ~(result.converged & result.undistorted_ok) | ~finite
             rig_status = jnp.where(calibrated & stalled, Status.NOT_CONVERGED, rig_status)
             rig_status = jnp.where(
-                calibrated & finite & _undetermined(K, std), Status.UNDETERMINED, rig_status
+                calibrated & finite & is_undetermined(K, std), Status.UNDETERMINED, rig_status
             )
         else:
             rig_status = jnp.where(calibrated & ~dist_ok, Status.NOT_CONVERGED, rig_status)
@@ -290,7 +237,7 @@ def calibrate_rig(
 def _linear_intrinsics(moments, conics, usable, pp, method, planes, constraints):
     """K by the linear ICP / OVP method in the rig's normalised frame, and its status."""
     dtype = conics.dtype
-    frame = _rig_frame(moments, usable, pp)
+    frame = rig_frame(moments, usable, pp)
     frame_inv = similarity(frame[:2, 2], 1 / frame[0, 0])
     conics_n = jax.vmap(jax.vmap(normalize_conic))(frame_inv.T @ conics @ frame_inv)
     basis = jnp.asarray(omega_basis(constraints, pp is not None), dtype)
@@ -315,22 +262,6 @@ def _linear_intrinsics(moments, conics, usable, pp, method, planes, constraints)
     status = jnp.where(2 * n_planes < unknowns, Status.DEGENERATE_CONFIGURATION, status)
     status = jnp.where(2 * possible < unknowns, Status.TOO_FEW_SPHERES, status)
     return K, status
-
-
-def _generic_camera(moments, usable, pp):
-    """A start for K when the linear solution failed: zero skew, unit aspect, the principal
-    point at the contours' centroid (or the known one), and a 53° field of view across the
-    contours' extent."""
-    count = jnp.where(usable, moments.count, 0.0)
-    total = jnp.maximum(jnp.sum(count), 1.0)
-    centroid = jnp.sum(count[..., None] * moments.centroid, axis=(0, 1)) / total
-    centre = centroid if pp is None else pp
-    reach = jnp.max(
-        jnp.where(usable, jnp.sqrt(jnp.sum((moments.centroid - centre[None, None]) ** 2, -1)), 0.0)
-    )
-    f = jnp.maximum(2 * reach, 1.0)
-    zero, one = jnp.zeros_like(f), jnp.ones_like(f)
-    return jnp.array([[f, zero, centre[0]], [zero, f, centre[1]], [zero, zero, one]])
 
 
 def _undistorted_centres(points, weight, usable, q, K, dist):
@@ -367,14 +298,6 @@ def _rms_px(q, points, use, K, dist, distortion: bool):
     return jnp.where(jnp.isfinite(rms) & (count > 0), rms, 0.0), ssr
 
 
-def _undetermined(K, std):
-    """Whether a focal length's relative standard deviation exceeds the threshold."""
-    flags = [
-        std[n] > UNDETERMINED_RELATIVE_STD * K[i, i] for i, n in ((0, "fx"), (1, "fy")) if n in std
-    ]
-    return jnp.any(jnp.stack(flags)) if flags else jnp.array(False)
-
-
 _STATIC = ("method", "planes", "constraints", "refine", "distortion")
 
 
@@ -387,134 +310,6 @@ def _calibrate_one(points, mask, principal_point, radii, K, **options):
 def _calibrate_many(points, mask, principal_point, radii, K, axes, **options):
     rig = functools.partial(calibrate_rig, **options)
     return jax.vmap(rig, in_axes=(0, 0) + axes)(points, mask, principal_point, radii, K)
-
-
-def _check_options(method, planes, constraints):
-    if method not in ("icp", "ovp"):
-        raise ValueError(f"method must be 'icp' or 'ovp', got {method!r}")
-    if planes not in ("all", "first"):
-        raise ValueError(f"planes must be 'all' or 'first', got {planes!r}")
-    if isinstance(constraints, str):
-        constraints = (constraints,)
-    constraints = tuple(sorted(set(constraints)))
-    omega_basis(constraints, False)  # validates the names
-    return constraints
-
-
-def _as_extra(value, name, shape, dtype, batch_size):
-    """Validate an optional per-rig input (`principal_point`, `radii`, `K`): returns the array
-    and its vmap axis (0 when given per rig, None when shared)."""
-    if value is None:
-        return None, None
-    try:
-        arr = jnp.asarray(value, dtype)
-    except (TypeError, ValueError) as error:
-        raise ValueError(f"{name} must be a real array of shape {shape}, got {value!r}") from error
-    if arr.shape == shape:
-        return arr, None
-    if batch_size is not None and arr.shape == (batch_size, *shape):
-        return arr, 0
-    want = f"{shape}" + (f" or {(batch_size, *shape)}" if batch_size is not None else "")
-    raise ValueError(f"{name} must have shape {want}, got {tuple(arr.shape)}")
-
-
-def _check_extras(pts, principal_point, radii, K, batch: bool):
-    dtype = pts.dtype
-    n_spheres = pts.shape[-3]
-    batch_size = pts.shape[0] if batch else None
-    pp = _as_extra(principal_point, "principal_point", (2,), dtype, batch_size)
-    r = _as_extra(radii, "radii", (n_spheres,), dtype, batch_size)
-    k = _as_extra(K, "K", (3, 3), dtype, batch_size)
-    if r[0] is not None and not bool(jnp.all(r[0] > 0)):
-        raise ValueError("radii must be positive")
-    if k[0] is not None:
-        upper = bool(jnp.all(k[0][..., 1, 0] == 0) & jnp.all(k[0][..., 2, :2] == 0))
-        if not upper or not bool(jnp.all(k[0][..., 2, 2] == 1)):
-            raise ValueError("K must be upper triangular with K[2, 2] == 1")
-    return pp, r, k
-
-
-def _as_points(points, mask, batch: bool):
-    """Validate shapes and dtypes; returns float arrays and a bool mask."""
-    arr = np.asarray(points) if not isinstance(points, jax.Array) else points
-    want = "(B, V, S, N, 2)" if batch else "(V, S, N, 2)"
-    ndim = 5 if batch else 4
-    if not (jnp.issubdtype(arr.dtype, jnp.floating) or jnp.issubdtype(arr.dtype, jnp.integer)):
-        raise ValueError(f"points must be a real array, got dtype {arr.dtype}")
-    if arr.ndim != ndim or arr.shape[-1] != 2:
-        hint = " (one view? use points[None])" if not batch and arr.ndim == 3 else ""
-        raise ValueError(f"points must have shape {want}, got {tuple(arr.shape)}{hint}")
-    if min(arr.shape[-4:-1]) == 0:
-        raise ValueError(
-            f"points must have at least one view, sphere image and point: shape {want}, got "
-            f"{tuple(arr.shape)}"
-        )
-    if arr.dtype == np.float64 and not jax.config.jax_enable_x64:
-        warnings.warn(
-            "float64 points are computed in float32 because JAX's x64 mode is off; call "
-            "jax.config.update('jax_enable_x64', True) first for full precision",
-            stacklevel=3,
-        )
-    if not jnp.issubdtype(arr.dtype, jnp.floating):
-        arr = arr.astype(jnp.result_type(float))
-    arr = jnp.asarray(arr)
-    if mask is None:
-        m = jnp.ones(arr.shape[:-1], bool)
-    else:
-        m = jnp.asarray(mask)
-        if m.shape != arr.shape[:-1]:
-            raise ValueError(f"mask must have shape {tuple(arr.shape[:-1])}, got {tuple(m.shape)}")
-        if m.dtype != bool:
-            raise ValueError(f"mask must be boolean, got dtype {m.dtype}")
-    return arr, m
-
-
-def _raise_for_status(cal: Calibration, planes: str) -> None:
-    status = Status(int(cal.status))
-    if status in (Status.OK, Status.UNDETERMINED, Status.POOR_FIT):
-        return
-    sphere_status = np.asarray(cal.sphere_status)
-    if status in SPHERE_FAULTS:
-        view, sphere = (int(i) for i in np.argwhere(sphere_status == status)[0])
-        cause = {
-            Status.NON_FINITE_INPUT: "has NaN or inf among its valid points",
-            Status.TOO_FEW_POINTS: f"has fewer than {MIN_POINTS} valid points",
-            Status.NOT_AN_ELLIPSE: (
-                "does not determine an ellipse (collinear points, fewer than 5 distinct "
-                "points, or hyperbola-shaped points)"
-            ),
-        }[status]
-        raise ValueError(f"{status.name}: sphere image {sphere} of view {view} {cause}")
-    usable = int(np.sum(sphere_status == Status.OK))
-    message = {
-        Status.TOO_FEW_SPHERES: (
-            f"only {usable} usable sphere image(s) and too few support planes for the unknowns: "
-            "each plane gives 2 constraints and needs 2 other sphere images; calibration needs "
-            "3 planes (5 unknowns), 2 with zero skew, 1 with zero skew and a known principal "
-            "point"
-            + (
-                "; planes='first' gives one plane per view of 3 spheres"
-                if planes == "first"
-                else ""
-            )
-        ),
-        Status.DEGENERATE_CONFIGURATION: (
-            "the sphere images do not determine ω (sphere centres collinear with the camera "
-            "centre, every sphere centre in one plane through the camera centre so that the "
-            "vanishing points coincide, or the same support plane every time); move the "
-            "spheres apart"
-        ),
-        Status.NOT_POSITIVE_DEFINITE: (
-            "the least-squares image of the absolute conic is not positive definite: the "
-            "contours are too noisy for this configuration; add sphere images or constraints"
-        ),
-        Status.NOT_CONVERGED: (
-            "the refinement stopped at its step limit (or undistortion did not converge: "
-            "distortion too strong for the contours' extent); check the data, or add "
-            "constraints or a known K"
-        ),
-    }.get(status, status.name)
-    raise ValueError(f"{status.name}: {message}")
 
 
 def calibrate(
@@ -565,9 +360,9 @@ def calibrate(
     `ValueError` naming the cause (and the view and sphere image) for malformed input and for
     every other failure status.
     """
-    constraints = _check_options(method, planes, constraints)
-    pts, m = _as_points(points, mask, batch=False)
-    (pp, _), (r, _), (k, _) = _check_extras(pts, principal_point, radii, K, batch=False)
+    constraints = check_options(method, planes, constraints)
+    pts, m = as_points(points, mask, batch=False)
+    (pp, _), (r, _), (k, _) = check_extras(pts, principal_point, radii, K, batch=False)
     cal = _calibrate_one(
         pts,
         m,
@@ -580,47 +375,14 @@ def calibrate(
         refine=refine,
         distortion=distortion,
     )
-    _raise_for_status(cal, planes)
+    raise_for_status(cal, planes)
     cal = eqx.tree_at(lambda c: c.status, cal, Status(int(cal.status)))
     if cal.status == Status.POOR_FIT:
-        warnings.warn(_poor_fit_message(cal), stacklevel=2)
-    undetermined = cal.status == Status.POOR_FIT and bool(_undetermined(cal.K, cal.std))
+        warnings.warn(poor_fit_message(cal), stacklevel=2)
+    undetermined = cal.status == Status.POOR_FIT and bool(is_undetermined(cal.K, cal.std))
     if cal.status == Status.UNDETERMINED or undetermined:
-        warnings.warn(_undetermined_message(cal), stacklevel=2)
+        warnings.warn(undetermined_message(cal), stacklevel=2)
     return cal
-
-
-def _poor_fit_message(cal: Calibration) -> str:
-    flagged = np.argwhere(np.asarray(cal.sphere_status) == Status.POOR_FIT)
-    excess = np.asarray(cal.fit_excess)
-    images = ", ".join(
-        f"sphere image {s} of view {v} (excess {excess[v, s]:.0f})" for v, s in flagged
-    )
-    return (
-        f"POOR_FIT: the contours do not fit the sphere model under the calibrated K: {images} "
-        f"(threshold {POOR_FIT_THRESHOLD:g}, ≈ χ² with 2 degrees of freedom for a true sphere "
-        "image). A contour matched to the wrong sphere, an object that is not a sphere, or an "
-        "occluded contour; the values are returned but should not be trusted."
-    )
-
-
-def _undetermined_message(cal: Calibration) -> str:
-    parts = []
-    for i, name in ((0, "fx"), (1, "fy")):
-        if name in cal.std:
-            rel = float(cal.std[name]) / float(cal.K[i, i])
-            if rel > UNDETERMINED_RELATIVE_STD:
-                parts.append(
-                    f"{name} = {float(cal.K[i, i]):.1f} ± {float(cal.std[name]):.1f} px "
-                    f"({100 * rel:.0f} %)"
-                )
-    return (
-        "UNDETERMINED: the sphere contours do not determine the focal length: "
-        + ", ".join(parts)
-        + ". Radial distortion mimics the only focal information in sphere images; fix it with "
-        "a known K or focal length (K=...), a known principal point, several cameras seeing the "
-        "same spheres, or more and larger sphere images spread to the image corners."
-    )
 
 
 CHUNK = 64
@@ -631,14 +393,14 @@ def calibrate_batch(
     points: Float[Array, "B V S N 2"],
     mask: Bool[Array, "B V S N"] | None = None,
     *,
+    radii: Float[Array, "*B S"] | None = None,
+    principal_point: Float[Array, "*B 2"] | None = None,
+    K: Float[Array, "*B 3 3"] | None = None,
     method: str = "icp",
     planes: str = "all",
     refine: bool = False,
     distortion: bool = False,
-    radii: Float[Array, "*B S"] | None = None,
     constraints: Sequence[str] = (),
-    principal_point: Float[Array, "*B 2"] | None = None,
-    K: Float[Array, "*B 3 3"] | None = None,
     chunk: int | None = CHUNK,
 ) -> Calibration:
     """Calibrate `B` rigs at once: `calibrate` mapped over a leading rig axis, jitted.
@@ -655,9 +417,9 @@ def calibrate_batch(
     one included, and compiles once per rig shape. `chunk=None`: one `vmap` over the whole
     batch (results then agree across batch sizes to rounding only).
     """
-    constraints = _check_options(method, planes, constraints)
-    pts, m = _as_points(points, mask, batch=True)
-    (pp, pp_axis), (r, r_axis), (k, k_axis) = _check_extras(pts, principal_point, radii, K, True)
+    constraints = check_options(method, planes, constraints)
+    pts, m = as_points(points, mask, batch=True)
+    (pp, pp_axis), (r, r_axis), (k, k_axis) = check_extras(pts, principal_point, radii, K, True)
     if chunk is not None and (not isinstance(chunk, int) or chunk < 1):
         raise ValueError(f"chunk must be a positive int or None, got {chunk!r}")
     options = dict(

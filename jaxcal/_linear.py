@@ -14,10 +14,9 @@ import jax.numpy as jnp
 import numpy as np
 from jaxtyping import Array, Bool, Float, Int
 
-from ._conic import intersect_line_conic, line_basis
-from ._cubic import adjugate3
-from ._pencil import vanishing_point
-from ._safe import normalize, safe_sqrt
+from .geometry.algebra import adjugate3, normalize, safe_sqrt
+from .geometry.conic import intersect_line_conic, line_basis
+from .geometry.pencil import vanishing_point
 
 # ω = [[w0, w1, w3], [w1, w2, w4], [w3, w4, w5]] as the vector (w0, …, w5).
 _OMEGA_INDEX = np.array([[0, 1, 3], [1, 2, 4], [3, 4, 5]])

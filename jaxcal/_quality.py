@@ -19,9 +19,9 @@ import jax
 import jax.numpy as jnp
 from jaxtyping import Array, Bool, Float
 
-from ._conic import sampson_distance
-from ._ellipse import fit_ellipse_geometric
-from ._sphere import sphere_conic
+from .geometry.conic import sampson_distance
+from .geometry.ellipse import fit_ellipse_geometric
+from .geometry.sphere import sphere_conic
 
 POOR_FIT_THRESHOLD = 60.0
 """An image is flagged `POOR_FIT` when its excess `e` exceeds this. χ²₂ exceeds 60 with

@@ -51,3 +51,12 @@ class Status(enum.IntEnum):
 
 
 SPHERE_FAULTS = (Status.NON_FINITE_INPUT, Status.TOO_FEW_POINTS, Status.NOT_AN_ELLIPSE)
+
+
+def status_name(value) -> str:
+    """The `Status` name of an int (or 0-d array); the number itself when it is not a status."""
+    number = int(value.item() if hasattr(value, "item") else value)
+    try:
+        return Status(number).name
+    except ValueError:
+        return str(number)

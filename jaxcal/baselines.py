@@ -40,27 +40,24 @@ import jax.numpy as jnp
 import numpy as np
 from jaxtyping import Array, Bool, Float, Int
 
-from ._conic import (
-    contour_moments,
-    fit_conic_from_moments,
-    is_ellipse,
-    line_basis,
-    normalize_conic,
-    similarity,
-)
-from ._cubic import adjugate3
+from ._inputs import raise_for_status
 from ._linear import (
     intrinsics_from_omega,
     omega_from_vector,
     omega_row,
     pair_indices,
 )
-from ._pencil import vanishing_point
-from ._safe import normalize, safe_sqrt
+from ._prepare import prepare_sphere_images, rig_frame
 from ._status import SPHERE_FAULTS, Status
+from .geometry.algebra import adjugate3, normalize
+from .geometry.conic import (
+    line_basis,
+    normalize_conic,
+    similarity,
+)
+from .geometry.pencil import vanishing_point
 
 METHODS = ("cpp", "dual")
-MIN_POINTS = 5
 
 # Symmetric 3 × 3 matrices as 6-vectors in `omega_row`'s order (w0 … w5 = m00, m01, m11, m02,
 # m12, m22); scaling the off-diagonal entries by √2 makes the Euclidean norm the Frobenius norm.
@@ -214,37 +211,11 @@ def _smallest_eigenvector(normal):
 
 def _prepare(points, mask):
     """Conic fits in the rig's Hartley frame, per-image status, and the frame's inverse."""
-    finite = jnp.all(jnp.isfinite(points), axis=-1)
-    present = jnp.any(mask, axis=-1)
-    bad = jnp.any(mask & ~finite, axis=-1)
-    use = mask & finite
-    status = jnp.where(jnp.sum(use, axis=-1) < MIN_POINTS, Status.TOO_FEW_POINTS, Status.OK)
-    status = jnp.where(bad, Status.NON_FINITE_INPUT, status)
-    status = jnp.where(present, status, Status.ABSENT)
-    use = use & (status == Status.OK)[..., None]
-    pts = jnp.where(use[..., None], points, 0.0)
-    moments = jax.vmap(jax.vmap(contour_moments))(pts, use)
-    conics = jax.vmap(jax.vmap(fit_conic_from_moments))(moments)
-    c20, c11, c02 = (moments.central[..., i] for i in (2, 3, 4))
-    tol = jnp.maximum(1e-6, 100 * jnp.finfo(points.dtype).eps)
-    collinear = c20 * c02 - c11 * c11 <= tol * (c20 + c02) ** 2
-    ellipse = jax.vmap(jax.vmap(is_ellipse))(conics) & ~collinear
-    status = jnp.where((status == Status.OK) & ~ellipse, Status.NOT_AN_ELLIPSE, status)
-    usable = status == Status.OK
-    # The rig frame: centroid of all used points to 0, RMS distance √2 (Hartley).
-    count = jnp.where(usable, moments.count, 0.0)
-    total = jnp.maximum(jnp.sum(count), 1.0)
-    centroid = jnp.sum(count[..., None] * moments.centroid, axis=(0, 1)) / total
-    spread2 = moments.central[..., 2] + moments.central[..., 4]
-    offset2 = jnp.sum((moments.centroid - centroid[None, None]) ** 2, axis=-1)
-    spread = jnp.sum(jnp.where(usable, spread2 + count * offset2, 0.0)) / total
-    scale = jnp.sqrt(2.0) / safe_sqrt(spread)
-    frame = similarity(centroid, scale)
+    images = prepare_sphere_images(points, mask, strict=False)
+    frame = rig_frame(images.moments, images.usable, None)
     frame_inv = similarity(frame[:2, 2], 1 / frame[0, 0])
-    placeholder = jnp.diag(jnp.array([-1.0, -1.0, 1.0], points.dtype)) / jnp.sqrt(3.0)
-    conics = jnp.where(usable[..., None, None], conics, placeholder.astype(points.dtype))
-    conics_n = jax.vmap(jax.vmap(normalize_conic))(frame_inv.T @ conics @ frame_inv)
-    return conics_n, usable, status, frame_inv
+    conics_n = jax.vmap(jax.vmap(normalize_conic))(frame_inv.T @ images.conics @ frame_inv)
+    return conics_n, images.usable, images.status, frame_inv
 
 
 def intrinsics_from_dual(
@@ -325,10 +296,13 @@ def calibrate(
     *,
     method: str = "cpp",
 ) -> BaselineCalibration:
-    """A baseline calibration of one rig, jitted; the outcome is in `status` (never raises on
-    data)."""
+    """A baseline calibration of one rig, jitted, with the eager contract of `jaxcal.calibrate`:
+    a failed rig raises `ValueError` naming the cause (the sphere image and view for a faulty
+    image); the returned `status` is a `Status`. `calibrate_batch` never raises on data."""
     points, mask = _checked(points, mask, method, "(V, S, N, 2)")
-    return _calibrate_one(points, mask, method)
+    cal = _calibrate_one(points, mask, method)
+    raise_for_status(cal, "all")
+    return eqx.tree_at(lambda c: c.status, cal, Status(int(cal.status)))
 
 
 def _checked(points, mask, method, shape: str):

@@ -18,14 +18,14 @@ from scipy.spatial.transform import Rotation
 import jaxcal
 from jaxcal import Status
 from jaxcal._cameras import calibrate_cameras, calibrate_cameras_batch
-from jaxcal._pose import (
+from jaxcal.geometry.pose import (
     camera_centres,
     quaternion_from_matrix,
     rigid_fit,
     rotation_error,
     translation_error,
 )
-from jaxcal._synth_cameras import random_camera_rig
+from jaxcal.synth.camera_rigs import random_camera_rig
 
 SIGMA = 0.5
 N_NOISY = 6

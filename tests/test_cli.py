@@ -18,8 +18,8 @@ import numpy as np
 import pytest
 
 from jaxcal import Camera, save_camera
-from jaxcal._cli_demo import render_set, sphere_layout, write_set
 from jaxcal.cli import main
+from jaxcal.synth.demo import render_set, sphere_layout, write_set
 
 K = np.array([[700.0, 0.0, 318.0], [0.0, 690.0, 245.0], [0.0, 0.0, 1.0]])
 SIZE = (640, 480)

@@ -5,7 +5,7 @@ import jax.numpy as jnp
 import numpy as np
 import pytest
 
-from jaxcal._cubic import adjugate3, cubic_real_roots, det3, null_vector3, pencil_cubic
+from jaxcal.geometry.algebra import adjugate3, cubic_real_roots, det3, null_vector3, pencil_cubic
 
 DTYPES = [np.float32, np.float64]
 EPS = {np.float32: float(np.finfo(np.float32).eps), np.float64: float(np.finfo(np.float64).eps)}

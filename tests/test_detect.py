@@ -100,7 +100,7 @@ def test_distorted_render():
     assert len(found) == 2
     for pts, c, X in zip(found, conics, centres, strict=True):
         k_inv = np.linalg.inv(K)
-        und, _ = jaxcal._distortion.undistort(jnp.asarray(pts @ k_inv[:2, :2].T + k_inv[:2, 2]),
+        und, _ = jaxcal.geometry.distortion.undistort(jnp.asarray(pts @ k_inv[:2, :2].T + k_inv[:2, 2]),
                                               jnp.asarray(dist))  # fmt: skip
         und = np.asarray(und) @ K[:2, :2].T + K[:2, 2]
         fit, truth = _ellipse(jaxcal.fit_conic(jnp.asarray(und))), _ellipse(c)

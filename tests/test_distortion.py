@@ -1,4 +1,4 @@
-"""Radial distortion (`jaxcal._distortion`) against OpenCV's projection and undistortion.
+"""Radial distortion (`jaxcal.geometry.distortion`) against OpenCV's projection and undistortion.
 
 OpenCV is the independent oracle (DESIGN, "Distortion"): `cv2.projectPoints` with
 `distCoeffs = (k1, k2, 0, 0, 0)` for `distort` / `project`, `cv2.undistortPoints` with tight
@@ -14,7 +14,7 @@ import numpy as np
 import pytest
 
 from jaxcal import distort, project
-from jaxcal._distortion import distortion_jacobian, to_pixels, undistort
+from jaxcal.geometry.distortion import distortion_jacobian, to_pixels, undistort
 
 DISTORTIONS = [(-0.25, 0.08), (-0.1, 0.0), (0.15, -0.05), (0.3, 0.1), (0.0, 0.0)]
 K_CV = np.array([[680.0, 0.0, 320.0], [0.0, 650.0, 240.0], [0.0, 0.0, 1.0]])

@@ -1,4 +1,4 @@
-"""Geometric ellipse fits and their information matrix (`jaxcal._ellipse`).
+"""Geometric ellipse fits and their information matrix (`jaxcal.geometry.ellipse`).
 
 The conic statistics replace a contour's points in the refinement without distortion (DESIGN,
 "Refinement through conic statistics"), so the fit must be exact on exact points and its
@@ -11,7 +11,7 @@ import jax.numpy as jnp
 import numpy as np
 import pytest
 
-from jaxcal._ellipse import (
+from jaxcal.geometry.ellipse import (
     ellipse_from_matrix,
     fit_ellipse_geometric,
     matrix_from_ellipse,

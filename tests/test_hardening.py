@@ -428,8 +428,8 @@ def test_omega_not_positive_definite_reported(small):
 def test_strong_distortion_undistortion_reports_non_convergence():
     """Distortion so strong that the radial map folds over (k1 = −1.5: r_d has its maximum
     0.27 at r_u = 0.47): beyond the fold `undistort` says it did not converge, and the
-    refinement turns that into NOT_CONVERGED (`undistorted_ok` in `jaxcal._refine`)."""
-    from jaxcal._distortion import distort, undistort
+    refinement turns that into NOT_CONVERGED (`undistorted_ok` in `jaxcal.refine.refine`)."""
+    from jaxcal.geometry.distortion import distort, undistort
 
     r_u = np.linspace(0.05, 0.8, 16)
     xd = np.asarray(distort(np.stack([r_u, 0 * r_u], -1), np.array([-1.5, 0.0])))

@@ -8,7 +8,7 @@ import pytest
 import scipy.linalg
 
 from jaxcal import generalized_eigenvalues, vanishing_point
-from jaxcal._pencil import line_pair_score
+from jaxcal.geometry.pencil import line_pair_score
 
 DTYPES = [np.float32, np.float64]
 P = 32  # pairs per batch: every batched call below has this size, so each compiles once

@@ -1,11 +1,11 @@
-"""The focal profile's σ (`jaxcal._profile`): exact on quadratic profiles, the plausible grid
+"""The focal profile's σ (`jaxcal.refine.profile`): exact on quadratic profiles, the plausible grid
 points' local σ, the cap, and the aspect-only layout the profile refines with."""
 
 import jax.numpy as jnp
 import numpy as np
 import pytest
 
-from jaxcal._profile import (
+from jaxcal.refine.profile import (
     MAX_WIDTH,
     PLAUSIBLE,
     FocalProfile,
@@ -14,7 +14,7 @@ from jaxcal._profile import (
     profile_width,
     with_std,
 )
-from jaxcal._refine import Layout, camera_from_params
+from jaxcal.refine.refine import Layout, camera_from_params
 
 NAMES = ("fx", "fy", "u0", "v0", "k1", "k2")
 

@@ -1,4 +1,4 @@
-"""The refinement's solver pieces (`jaxcal._solver`): the arrow-structured least-squares solve,
+"""The refinement's solver pieces (`jaxcal.refine.solver`): the arrow-structured least-squares solve,
 Levenberg–Marquardt on a small bundle-like problem, and the rounding-aware trust region."""
 
 import jax
@@ -10,7 +10,7 @@ import pytest
 import scipy.optimize
 from optimistix._search import FunctionInfo
 
-from jaxcal._solver import ArrowCholesky, LevenbergMarquardt, RoundingAwareTrustRegion
+from jaxcal.refine.solver import ArrowCholesky, LevenbergMarquardt, RoundingAwareTrustRegion
 
 
 def arrow_problem(rng, g, b, m, rows_per_block, global_rows=0):

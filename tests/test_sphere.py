@@ -7,7 +7,7 @@ import numpy as np
 import pytest
 
 from jaxcal import centre_from_conic, cone_from_conic, sphere_conic
-from jaxcal._sphere import contour_points, inverse_intrinsics
+from jaxcal.geometry.sphere import contour_points, inverse_intrinsics
 
 DTYPES = [np.float32, np.float64]
 S = 16  # spheres per batch: every batched call below has this size, so each compiles once

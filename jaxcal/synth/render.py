@@ -227,7 +227,7 @@ def render(
     `cv2.imwrite`), or `(H, W)` if `gray`; `conics` `(S, 3, 3)` float64, the exact sphere-image
     conics without distortion (`jaxcal.sphere_conic`: normalised, pixels).
     """
-    from ._sphere import sphere_conic
+    from ..geometry.sphere import sphere_conic
 
     K = np.asarray(K, float)
     centres = np.atleast_2d(np.asarray(centres, float))

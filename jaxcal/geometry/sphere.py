@@ -6,12 +6,13 @@ from the camera centre is `dᵀ Q d = 0` with `Q = q qᵀ − (qᵀq − 1) I` (
 image conic `C ∝ K⁻ᵀ Q K⁻¹`, and its half-angle `α` has `sin α = 1 / |q|` (derived in DESIGN).
 """
 
+import jax
 import jax.numpy as jnp
-from jaxtyping import Array, Float
+from jaxtyping import Array, Float, PRNGKeyArray
 
-from ._conic import normalize_conic
-from ._cubic import cubic_real_roots, det3, null_vector3, pencil_cubic
-from ._safe import safe_div, safe_sqrt
+from .algebra import cubic_real_roots, det3, null_vector3, pencil_cubic, safe_div, safe_sqrt
+from .distortion import project
+from .homogeneous import normalize_conic
 
 
 def inverse_intrinsics(K: Float[Array, "3 3"]) -> Float[Array, "3 3"]:
@@ -103,3 +104,31 @@ def contour_points(
     return circle_centre[None] + circle_radius * (
         jnp.cos(angles)[:, None] * e1[None] + jnp.sin(angles)[:, None] * e2[None]
     )
+
+
+def contour_samples(
+    key: PRNGKeyArray,
+    K: Float[Array, "3 3"],
+    centres: Float[Array, "V S 3"],
+    radii: Float[Array, " S"] | float = 1.0,
+    n_points: int = 200,
+    *,
+    noise_px: float | Float[Array, ""] = 0.0,
+    dist: Float[Array, "2"] | None = None,
+) -> Float[Array, "V S N 2"]:
+    """Pixel samples of every sphere's occluding contour, equally spaced around the contour
+    circle from a random start, projected through `K` and radial distortion `dist` (OpenCV
+    model), plus isotropic Gaussian pixel noise of standard deviation `noise_px`."""
+    n_views, n_spheres = centres.shape[:2]
+    radii = jnp.broadcast_to(jnp.asarray(radii, K.dtype), (n_spheres,))
+    k_phase, k_noise = jax.random.split(key)
+    phase = jax.random.uniform(k_phase, (n_views, n_spheres), K.dtype, 0, 2 * jnp.pi)
+    steps = jnp.arange(n_points, dtype=K.dtype) * (2 * jnp.pi / n_points)
+
+    def one(centre, radius, ph):
+        return project(contour_points(centre, radius, ph + steps), K, dist)
+
+    per_view = jax.vmap(one, in_axes=(0, 0, 0))
+    points = jax.vmap(per_view, in_axes=(0, None, 0))(centres, radii, phase)
+    noise = jax.random.normal(k_noise, points.shape, K.dtype)
+    return points + noise_px * noise

@@ -9,9 +9,17 @@ sphere centres (DESIGN, "Pencils and vanishing points"). Everything here is clos
 import jax.numpy as jnp
 from jaxtyping import Array, Bool, Float
 
-from ._conic import normalize_conic
-from ._cubic import adjugate3, cubic_real_roots, det3, null_vector3, pencil_cubic
-from ._safe import normalize, safe_div, safe_sqrt
+from .algebra import (
+    adjugate3,
+    cubic_real_roots,
+    det3,
+    normalize,
+    null_vector3,
+    pencil_cubic,
+    safe_div,
+    safe_sqrt,
+)
+from .homogeneous import normalize_conic
 
 
 def _unit_determinant(conic: Float[Array, "3 3"]) -> Float[Array, "3 3"]:

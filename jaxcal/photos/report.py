@@ -27,14 +27,13 @@ from pathlib import Path
 import jax
 import numpy as np
 
-from ._conic import ellipse_from_conic, sampson_distance
-from ._refine import PARAMETER_NAMES
-from ._status import Status
+from .._parameters import parameter_lines
+from .._status import Status, status_name
+from ..geometry.conic import ellipse_from_conic, sampson_distance
 
 # Jitted once per shape: eager vmaps dispatch (and compile) every primitive separately.
 _ellipses = jax.jit(jax.vmap(jax.vmap(ellipse_from_conic)))
 _sampson = jax.jit(jax.vmap(jax.vmap(sampson_distance)))
-_UNITS = {"fx": "px", "fy": "px", "skew": "px", "u0": "px", "v0": "px", "k1": "", "k2": ""}
 _USED, _LEFT_OUT, _ELLIPSE = (0, 200, 0), (0, 0, 255), (0, 255, 255)  # BGR
 
 
@@ -284,40 +283,12 @@ def _plot(path: Path, residuals, names, sphere_status) -> str | None:
     return None
 
 
-def _status_name(status) -> str:
-    try:
-        return Status(int(np.asarray(status))).name
-    except ValueError:
-        return str(int(np.asarray(status)))
-
-
 def _parameter_lines(calibration) -> list[str]:
-    K, dist = np.asarray(calibration.K, np.float64), np.asarray(calibration.dist, np.float64)
-    values = dict(
-        zip(PARAMETER_NAMES, (K[0, 0], K[1, 1], K[0, 1], K[0, 2], K[1, 2], *dist), strict=True)
-    )
-    std = {k: float(np.asarray(v)) for k, v in calibration.std.items()}
-    lines = []
-    for name in PARAMETER_NAMES:
-        value, unit = float(values[name]), _UNITS[name]
-        number = f"{value:14.4f}" if unit else f"{value:14.6g}"
-        if name in std:
-            sigma = f"{std[name]:.4f}" if unit else f"{std[name]:.4g}"
-            note = f"± {sigma} {unit}".rstrip()
-            if name in ("fx", "fy") and value != 0:
-                note += f"  ({100 * std[name] / abs(value):.2g} %)"
-        elif name in ("k1", "k2") and not np.any(dist):
-            note = "(not estimated)"
-        elif not std:
-            note = f"{unit}  (no 1-sigma: not refined)".strip()
-        else:
-            note = f"{unit}  (fixed)".strip()
-        lines.append(f"  {name:5s} = {number} {note}")
-    return lines
+    return parameter_lines(calibration.K, calibration.dist, calibration.std, indent="  ")
 
 
 def _summary(calibration, sphere_status, names, residuals, camera, images, plot_note) -> str:
-    status = _status_name(calibration.status)
+    status = status_name(calibration.status)
     n_views, n_spheres = sphere_status.shape
     ok = sphere_status == Status.OK
     lines = ["jaxcal calibration report", "", f"Status: {status}"]

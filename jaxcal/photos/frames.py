@@ -9,6 +9,8 @@ from pathlib import Path
 
 import numpy as np
 
+from .locate import padded_length
+
 
 def progress(items, description: str):
     """Iterate `items` with a progress bar on standard error: tqdm when installed, otherwise
@@ -42,13 +44,21 @@ def read_image(path: str | os.PathLike) -> np.ndarray:
     return image
 
 
-def detect_images(paths, *, description="detecting spheres", same_size=True, **detect_options):
+def detect_images(
+    paths,
+    *,
+    description="detecting spheres",
+    same_size=True,
+    expected_size=None,
+    **detect_options,
+):
     """Read every image and detect its spheres, with a progress bar on standard error.
 
     **Arguments:**
 
     - `paths`: image files.
     - `same_size`: raise unless all images have the size of the first.
+    - `expected_size`: `(width, height)` every image must have (e.g. a camera's), or None.
     - `detect_options`: passed to `jaxcal.detect_spheres` (`max_spheres`, `min_radius`, ...).
 
     **Returns:** `(images, contours, size)`: the images as read, for each image the list of
@@ -58,13 +68,18 @@ def detect_images(paths, *, description="detecting spheres", same_size=True, **d
     **Raises:** `OSError` for an unreadable image; `ValueError` for a size that differs from
     the first image's.
     """
-    from ._detect import detect_spheres
+    from .detect import detect_spheres
 
     paths = [str(p) for p in paths]
     images, contours, size = [], [], None
     for path in progress(paths, description):
         image = read_image(path)
         h, w = image.shape[:2]
+        if expected_size is not None and (w, h) != tuple(expected_size):
+            raise ValueError(
+                f"{path}: image is {w} x {h} px but the camera is for "
+                f"{expected_size[0]} x {expected_size[1]} px images"
+            )
         if size is None:
             size = (w, h)
         elif same_size and (w, h) != size:
@@ -81,12 +96,6 @@ def detect_images(paths, *, description="detecting spheres", same_size=True, **d
     return images, contours, size
 
 
-def _bucket(n: int) -> int:
-    """The padded contour length: the next power of two (at least 64), so that sets of
-    similar contour lengths share one compiled calibration."""
-    return max(64, 1 << max(0, int(n) - 1).bit_length())
-
-
 def stack_contours(contours) -> tuple[np.ndarray, np.ndarray]:
     """Ragged outlines per image to the `(V, S, N, 2)` points and `(V, S, N)` mask of
     `calibrate`: contours padded to a common length `N` (a power of two) and images with fewer
@@ -97,7 +106,7 @@ def stack_contours(contours) -> tuple[np.ndarray, np.ndarray]:
     n_views = len(contours)
     n_spheres = max((len(c) for c in contours), default=0)
     longest = max((len(p) for c in contours for p in c), default=0)
-    n_points = _bucket(longest)
+    n_points = padded_length(longest)
     points = np.zeros((n_views, max(n_spheres, 1), n_points, 2))
     mask = np.zeros(points.shape[:-1], bool)
     for v, outlines in enumerate(contours):

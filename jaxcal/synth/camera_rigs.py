@@ -13,11 +13,10 @@ import jax
 import jax.numpy as jnp
 from jaxtyping import Array, Bool, Float, PRNGKeyArray
 
-from ._conic import ellipse_from_conic
-from ._pose import camera_centres as _camera_centres
-from ._safe import normalize
-from ._sphere import sphere_conic
-from .synth import contour_samples
+from ..geometry.algebra import normalize
+from ..geometry.pose import camera_centres as _camera_centres
+from ..geometry.sphere import contour_samples
+from .placement import image_disc, place_spheres
 
 
 class CameraRig(eqx.Module):
@@ -68,49 +67,24 @@ def _look_at(position, target, roll, up):
     return jnp.stack([x, y, z])
 
 
-def _disc(centre_cam, radius, K):
-    """Image centre and semi-major axis of a sphere (camera frame)."""
-    e = ellipse_from_conic(sphere_conic(centre_cam, radius, K))
-    return e[:2], e[2]
-
-
 def _place_instant(key, R, t, K, radii, workspace, image_size, margin, gap, n_candidates):
     """`S` sphere centres (world) in the workspace ball, each sphere's image inside every
-    camera's image and clear of the spheres accepted before at this instant."""
-    n_spheres = radii.shape[0]
-    n_cameras = K.shape[0]
+    camera's image and clear of the spheres accepted before at this instant (`place_spheres`)."""
     dtype = K.dtype
     k_dir, k_rad = jax.random.split(key)
     direction = normalize(jax.random.normal(k_dir, (n_candidates, 3), dtype))
     rad = (workspace / 2) * jax.random.uniform(k_rad, (n_candidates, 1), dtype) ** (1 / 3)
-    candidates = direction * rad
-    w, h = image_size
 
-    def step(carry, x):
-        centres, discs, count = carry
-        slot = jnp.minimum(count, n_spheres - 1)
+    def candidate(slot, x):
         r = radii[slot]
         cam = jnp.einsum("cij,j->ci", R, x) + t
-        mid, a = jax.vmap(_disc, in_axes=(0, None, 0))(cam, r, K)
-        inside = (mid[:, 0] - a > margin) & (mid[:, 0] + a < w - 1 - margin)
-        inside = inside & (mid[:, 1] - a > margin) & (mid[:, 1] + a < h - 1 - margin)
-        inside = inside & (cam[:, 2] > 2 * r) & jnp.isfinite(a)
-        taken = jnp.arange(n_spheres) < count
-        sep = jnp.linalg.norm(discs[:, :, :2] - mid[None], axis=-1)
-        apart = (sep > discs[:, :, 2] + a[None] + gap) | ~taken[:, None]
-        accept = jnp.all(inside) & jnp.all(apart) & (count < n_spheres)
-        centres = jnp.where(accept, centres.at[slot].set(x), centres)
-        new_discs = discs.at[slot].set(jnp.concatenate([mid, a[:, None]], -1))
-        discs = jnp.where(accept, new_discs, discs)
-        return (centres, discs, count + accept), None
+        mid, a = jax.vmap(image_disc, in_axes=(0, None, 0))(cam, r, K)
+        return x, mid, a, cam[:, 2] > 2 * r
 
-    init = (
-        jnp.zeros((n_spheres, 3), dtype),
-        jnp.zeros((n_spheres, n_cameras, 3), dtype),
-        jnp.array(0),
+    n_spheres, n_cameras = radii.shape[0], K.shape[0]
+    return place_spheres(
+        direction * rad, candidate, n_spheres, n_cameras, image_size, margin, gap, dtype
     )
-    (centres, _, count), _ = jax.lax.scan(step, init, candidates)
-    return centres, count == n_spheres
 
 
 def random_camera_rig(
@@ -203,16 +177,7 @@ def random_camera_rig(
             k, Kc, xc, radii, n_points, noise_px=noise_px, dist=dc
         )
     )(jax.random.split(k_points, C), K, cams, dist_)
-    return CameraRig(
-        points=points,
-        mask=jnp.ones(points.shape[:-1], bool),
-        K=K,
-        dist=dist_,
-        R=R,
-        t=t,
-        centres=centres,
-        radii=radii,
-        distance=d,
-        image_size=jnp.asarray(image_size, dtype),
-        ok=jnp.all(placed),
-    )
+    mask = jnp.ones(points.shape[:-1], bool)
+    size = jnp.asarray(image_size, dtype)
+    # fields in CameraRig's order
+    return CameraRig(points, mask, K, dist_, R, t, centres, radii, d, size, jnp.all(placed))

@@ -13,10 +13,9 @@ import jax
 import jax.numpy as jnp
 from jaxtyping import Array, Bool, Float, PRNGKeyArray
 
-from ._conic import ellipse_from_conic
-from ._distortion import project
-from ._render import render as render
-from ._sphere import contour_points, inverse_intrinsics, sphere_conic
+from ..geometry.sphere import contour_samples as contour_samples
+from ..geometry.sphere import inverse_intrinsics, sphere_conic
+from .placement import image_disc, place_spheres
 
 
 class Rig(eqx.Module):
@@ -67,9 +66,8 @@ def random_intrinsics(
 
 
 def _place_view(key, K, radii, image_size, image_radius, margin, gap, n_candidates):
-    """Centres of `S` spheres in one view: candidates accepted in turn if their image (its
-    circumscribed disc) is inside the image and clear of those accepted before."""
-    n_spheres = radii.shape[0]
+    """Centres of `S` spheres in one view: candidates at random pixels and image radii,
+    accepted in turn by `place_spheres`."""
     dtype = K.dtype
     k1, k2 = jax.random.split(key)
     w, h = image_size
@@ -77,30 +75,15 @@ def _place_view(key, K, radii, image_size, image_radius, margin, gap, n_candidat
     rho = jax.random.uniform(k2, (n_candidates,), dtype, *image_radius)
     k_inv = inverse_intrinsics(K)
 
-    def candidate(slot, uv_c, rho_c):
+    def candidate(slot, x):
+        uv_c, rho_c = x
         r = radii[slot]
         depth = jnp.sqrt(K[0, 0] * K[1, 1]) * r / rho_c
         centre = depth * (k_inv @ jnp.append(uv_c, 1.0))
-        ellipse = ellipse_from_conic(sphere_conic(centre, r, K))
-        return centre, ellipse[:2], ellipse[2]
+        mid, a = image_disc(centre, r, K)
+        return centre, mid[None], a[None], jnp.ones(1, bool)
 
-    def step(carry, inputs):
-        centres, discs, count = carry
-        uv_c, rho_c = inputs
-        slot = jnp.minimum(count, n_spheres - 1)
-        centre, c2, a = candidate(slot, uv_c, rho_c)
-        inside = (c2[0] - a > margin) & (c2[0] + a < w - 1 - margin)
-        inside = inside & (c2[1] - a > margin) & (c2[1] + a < h - 1 - margin)
-        taken = jnp.arange(n_spheres) < count
-        apart = jnp.linalg.norm(discs[:, :2] - c2[None], axis=-1) > discs[:, 2] + a + gap
-        accept = inside & jnp.all(apart | ~taken) & (count < n_spheres) & jnp.isfinite(a)
-        centres = jnp.where(accept, centres.at[slot].set(centre), centres)
-        discs = jnp.where(accept, discs.at[slot].set(jnp.append(c2, a)), discs)
-        return (centres, discs, count + accept), None
-
-    init = (jnp.zeros((n_spheres, 3), dtype), jnp.zeros((n_spheres, 3), dtype), jnp.array(0))
-    (centres, _, count), _ = jax.lax.scan(step, init, (uv, rho))
-    return centres, count == n_spheres
+    return place_spheres((uv, rho), candidate, radii.shape[0], 1, image_size, margin, gap, dtype)
 
 
 def random_spheres(
@@ -132,34 +115,8 @@ def random_spheres(
     return centres, jnp.all(ok)
 
 
-def contour_samples(
-    key: PRNGKeyArray,
-    K: Float[Array, "3 3"],
-    centres: Float[Array, "V S 3"],
-    radii: Float[Array, " S"] | float = 1.0,
-    n_points: int = 200,
-    *,
-    noise_px: float | Float[Array, ""] = 0.0,
-    dist: Float[Array, "2"] | None = None,
-) -> Float[Array, "V S N 2"]:
-    """Pixel samples of every sphere's occluding contour, equally spaced around the contour
-    circle from a random start, projected through `K` and radial distortion `dist` (OpenCV
-    model), plus isotropic Gaussian pixel noise of standard deviation `noise_px`."""
-    n_views, n_spheres = centres.shape[:2]
-    radii = jnp.broadcast_to(jnp.asarray(radii, K.dtype), (n_spheres,))
-    k_phase, k_noise = jax.random.split(key)
-    phase = jax.random.uniform(k_phase, (n_views, n_spheres), K.dtype, 0, 2 * jnp.pi)
-    steps = jnp.arange(n_points, dtype=K.dtype) * (2 * jnp.pi / n_points)
-
-    def one(centre, radius, ph):
-        return project(contour_points(centre, radius, ph + steps), K, dist)
-
-    per_view = jax.vmap(one, in_axes=(0, 0, 0))
-    points = jax.vmap(per_view, in_axes=(0, None, 0))(centres, radii, phase)
-    noise = jax.random.normal(k_noise, points.shape, K.dtype)
-    return points + noise_px * noise
-
-
+# make_rig takes contour_samples' arguments, in the same order, deliberately: a rig is those
+# samples with the truth beside them.
 def make_rig(
     key: PRNGKeyArray,
     K: Float[Array, "3 3"],
@@ -230,8 +187,3 @@ def random_rig(
         image_size=image_size,
         ok=ok,
     )
-
-
-# Several cameras around one workspace (issue 4); at the end: it builds on contour_samples.
-from ._synth_cameras import CameraRig as CameraRig  # noqa: E402
-from ._synth_cameras import random_camera_rig as random_camera_rig  # noqa: E402

@@ -3,11 +3,17 @@
 import jax
 import jax.numpy as jnp
 import numpy as np
-from jaxtyping import Array, Float
+from jaxtyping import Array, Bool, Float
 
-from ._conic import fit_conic
-from ._distortion import to_pixels, undistort
-from ._sphere import centre_from_conic, inverse_intrinsics
+from ..geometry.distortion import to_pixels, undistort
+from ..geometry.ellipse import fit_conic
+from ..geometry.sphere import centre_from_conic, inverse_intrinsics
+
+
+def padded_length(n: int) -> int:
+    """The padded length of an outline of `n` points: the next power of two (at least 64), so
+    that outlines of similar lengths share one compiled function."""
+    return max(64, 1 << max(0, int(n) - 1).bit_length())
 
 
 @jax.jit
@@ -74,7 +80,7 @@ def sphere_centre(
         if dist.shape != (2,):
             raise ValueError(f"sphere_centre: dist must be (k1, k2), got {tuple(dist.shape)}")
     n = pts.shape[0]
-    size = max(64, 1 << (n - 1).bit_length())  # the next power of two: few compilations
+    size = padded_length(n)
     mask = np.arange(size) < n
     pts = np.concatenate([pts, np.broadcast_to(pts[:1], (size - n, 2))]).astype(dtype)
     K = K.astype(dtype)
@@ -83,3 +89,32 @@ def sphere_centre(
     if dist is not None and not bool(ok):
         raise ValueError("sphere_centre: the distortion is not invertible at some points")
     return X
+
+
+_centres_padded = jax.jit(jax.vmap(_centre_padded, in_axes=(0, 0, None, None, None)))
+
+
+def sphere_centres(
+    points: Float[Array, "S N 2"],
+    mask: Bool[Array, "S N"],
+    K: Float[Array, "3 3"],
+    radius: float,
+    dist: Float[Array, "2"] | None = None,
+) -> tuple[np.ndarray, np.ndarray]:
+    """`sphere_centre` of every outline of one image at once, on padded outlines (as
+    `jaxcal.photos.stack_contours` makes them: pad to `padded_length` to share compilations).
+
+    **Returns:** `(centres, ok)`: `(S, 3)` centres in the camera frame (units of `radius`) and
+    `(S,)` bool, False where the distortion is not invertible at some of the outline's points.
+    """
+    points, mask = np.asarray(points), np.asarray(mask, bool)
+    if points.shape[0] == 0:
+        return np.zeros((0, 3)), np.zeros(0, bool)
+    # padding repeats a real point, so that undistortion sees only image points
+    points = np.where(mask[..., None], points, points[:, :1])
+    dtype = jnp.asarray(points[:0]).dtype
+    dist = None if dist is None else np.asarray(dist, dtype)
+    X, ok = _centres_padded(
+        points.astype(dtype), mask, np.asarray(K, dtype), np.asarray(radius, dtype), dist
+    )
+    return np.asarray(X, float), np.asarray(ok, bool)

@@ -1,15 +1,43 @@
-"""Real roots of cubics and null vectors of 3 × 3 matrices in closed form.
+"""Closed-form scalar and small-matrix algebra that stays finite and differentiable.
 
-The pencil of two conics and the direct ellipse fit both reduce to a 3 × 3 generalised eigenproblem.
-Solving it through the characteristic cubic keeps every step elementwise (fast under `vmap` on CPU,
-portable to any device) and differentiable; `jnp.linalg.eig` has neither property.
+- NaN-safe elementwise helpers (`safe_sqrt`, `safe_div`, ...): finite values and finite
+  gradients at singular points.
+- Real roots of cubics and null vectors of 3 × 3 matrices in closed form. The pencil of two
+  conics and the direct ellipse fit both reduce to a 3 × 3 generalised eigenproblem; solving it
+  through the characteristic cubic keeps every step elementwise (fast under `vmap` on CPU,
+  portable to any device) and differentiable; `jnp.linalg.eig` has neither property.
+- Small dense linear algebra written out elementwise. Under `vmap` on XLA's CPU backend a
+  batched LAPACK call costs microseconds per small matrix; the same factorisation unrolled into
+  elementwise operations on the batch axis is an order of magnitude faster (DESIGN, "Speed").
+  For matrices of a static size up to about 10.
 """
 
 import jax
 import jax.numpy as jnp
 from jaxtyping import Array, Bool, Float
 
-from ._safe import safe_sqrt
+
+def safe_sqrt(x: Float[Array, "*shape"]) -> Float[Array, "*shape"]:
+    """`sqrt(max(x, 0))` whose gradient is 0 (not inf or NaN) where `x <= 0`."""
+    positive = x > 0
+    return jnp.where(positive, jnp.sqrt(jnp.where(positive, x, 1.0)), 0.0)
+
+
+def safe_norm(x: Float[Array, "*shape n"], axis: int = -1) -> Float[Array, "*shape"]:
+    """Euclidean norm along `axis` with a zero (not NaN) gradient at the zero vector."""
+    return safe_sqrt(jnp.sum(x * x, axis=axis))
+
+
+def normalize(x: Float[Array, "*shape n"], axis: int = -1) -> Float[Array, "*shape n"]:
+    """`x / |x|` along `axis`; the zero vector stays zero."""
+    n = safe_norm(x, axis=axis)
+    return x / jnp.expand_dims(jnp.where(n > 0, n, 1.0), axis)
+
+
+def safe_div(a: Float[Array, "*shape"], b: Float[Array, "*shape"]) -> Float[Array, "*shape"]:
+    """`a / b`, and 0 where `b == 0`, with finite gradients."""
+    nz = b != 0
+    return jnp.where(nz, a / jnp.where(nz, b, 1.0), 0.0)
 
 
 def det3(m: Float[Array, "*batch 3 3"]) -> Float[Array, " *batch"]:
@@ -120,3 +148,47 @@ def cubic_real_roots(
     df = jax.lax.stop_gradient(df)
     x = x - jnp.where(df == 0, 0.0, f / jnp.where(df == 0, 1.0, df))
     return x, three_real
+
+
+def cholesky_unrolled(a: Float[Array, "n n"]) -> Float[Array, "n n"]:
+    """Lower Cholesky factor of a symmetric positive definite matrix (zeros where not PD)."""
+    n = a.shape[-1]
+    if n == 0:
+        return a
+    lower = [[jnp.zeros_like(a[0, 0]) for _ in range(n)] for _ in range(n)]
+    for j in range(n):
+        diag = a[j, j] - sum((lower[j][k] ** 2 for k in range(j)), start=jnp.zeros_like(a[0, 0]))
+        lower[j][j] = safe_sqrt(diag)
+        for i in range(j + 1, n):
+            off = a[i, j] - sum(
+                (lower[i][k] * lower[j][k] for k in range(j)), start=jnp.zeros_like(a[0, 0])
+            )
+            lower[i][j] = safe_div(off, lower[j][j])
+    return jnp.stack([jnp.stack(row) for row in lower])
+
+
+def cho_solve(lower: Float[Array, "n n"], b: Float[Array, " n"]) -> Float[Array, " n"]:
+    """Solve `L Lᵀ x = b` given the lower Cholesky factor `L`, unrolled."""
+    n = lower.shape[-1]
+    if n == 0:
+        return b
+    zero = jnp.zeros_like(b[0])
+    y = []
+    for i in range(n):
+        s = b[i] - sum((lower[i, k] * y[k] for k in range(i)), start=zero)
+        y.append(safe_div(s, lower[i, i]))
+    x = [zero] * n
+    for i in reversed(range(n)):
+        s = y[i] - sum((lower[k, i] * x[k] for k in range(i + 1, n)), start=zero)
+        x[i] = safe_div(s, lower[i, i])
+    return jnp.stack(x)
+
+
+def cholesky_solve_unrolled(a: Float[Array, "n n"], b: Float[Array, " n"]) -> Float[Array, " n"]:
+    """Solve `a x = b` for symmetric positive definite `a` by an unrolled Cholesky factorisation."""
+    return cho_solve(cholesky_unrolled(a), b)
+
+
+def solve3(a: Float[Array, "3 3"], b: Float[Array, " 3"]) -> Float[Array, " 3"]:
+    """Solve a 3 × 3 system by the adjugate (zero where singular)."""
+    return safe_div(adjugate3(a) @ b, det3(a))

@@ -24,8 +24,8 @@ import jax
 import jax.numpy as jnp
 from jaxtyping import Array, Float
 
-from ._refine import Layout, RefineData, camera_covariance, init_distortion, refine
-from ._sphere import centre_from_conic
+from ..geometry.sphere import centre_from_conic
+from .refine import Layout, RefineData, camera_covariance, init_distortion, refine
 
 PROFILE_SCALES = tuple(3.0 ** (k / 4) for k in range(-4, 5))
 """Focal lengths of the profile grid, as multiples of the start's: 1/3 … 3, log-spaced."""
@@ -38,6 +38,7 @@ MAX_WIDTH = 10.0
 "undetermined" (a flat profile's extrapolation, or the valley's far end, is unbounded)."""
 
 
+# Deliberately the fields of `Refinement` with a grid axis: one refinement per focal length.
 class FocalProfile(NamedTuple):
     """The refinements with the focal lengths held fixed, one per grid point `G`."""
 

@@ -171,13 +171,7 @@ class _Gradients:
     def values(self, pts):
         """Unsmoothed channel values `(…, C)` at points `(…, 2)` (bilinear)."""
         shape = pts.shape[:-1]
-        size = int(np.prod(shape))
-        width = 1024
-        padded = -(-size // width) * width
-        mx = np.full(padded, -10, np.float32)
-        my = np.full(padded, -10, np.float32)
-        mx[:size], my[:size] = pts[..., 0].ravel(), pts[..., 1].ravel()
-        mx, my = mx.reshape(-1, width), my.reshape(-1, width)
+        mx, my, size = _remap_grid(pts)
         out = [cv2.remap(ch, mx, my, cv2.INTER_LINEAR, borderMode=cv2.BORDER_REPLICATE)
                .ravel()[:size] for ch in self.raw]  # fmt: skip
         return np.stack(out, -1).astype(float).reshape(*shape, len(out))
@@ -185,14 +179,7 @@ class _Gradients:
     def along(self, pts, nrm):
         """`(g_n², |∇|²)` summed over channels at points `(…, 2)`, directions `(…, 2)`."""
         shape = pts.shape[:-1]
-        size = int(np.prod(shape))
-        # cv2.remap maps must be under 32767 on a side: sample on a (rows, 1024) grid.
-        width = 1024
-        padded = -(-size // width) * width
-        mx = np.full(padded, -10, np.float32)
-        my = np.full(padded, -10, np.float32)
-        mx[:size], my[:size] = pts[..., 0].ravel(), pts[..., 1].ravel()
-        mx, my = mx.reshape(-1, width), my.reshape(-1, width)
+        mx, my, size = _remap_grid(pts)
         nx, ny = nrm[..., 0].reshape(-1), nrm[..., 1].reshape(-1)
         gn2 = np.zeros(size)
         g2 = np.zeros(size)
@@ -204,6 +191,18 @@ class _Gradients:
             gn2 += gn * gn
             g2 += sx * sx + sy * sy
         return gn2.reshape(shape), g2.reshape(shape)
+
+
+def _remap_grid(pts):
+    """`cv2.remap` maps for points `(…, 2)`: maps must be under 32767 on a side, so the points
+    go on a `(rows, 1024)` grid, padded off the image. Returns `(map_x, map_y, n_points)`."""
+    size = int(np.prod(pts.shape[:-1]))
+    width = 1024
+    padded = -(-size // width) * width
+    mx = np.full(padded, -10, np.float32)
+    my = np.full(padded, -10, np.float32)
+    mx[:size], my[:size] = pts[..., 0].ravel(), pts[..., 1].ravel()
+    return mx.reshape(-1, width), my.reshape(-1, width), size
 
 
 def _noise_level(gray):

@@ -18,23 +18,24 @@ residuals are per point.
 
 from typing import NamedTuple
 
-import equinox as eqx
 import jax
 import jax.numpy as jnp
 import lineax as lx
 import optimistix as optx
 from jaxtyping import Array, Bool, Float
 
-from ._conic import fit_conic
-from ._distortion import distortion_jacobian, to_pixels, undistort
-from ._ellipse import EllipseFit, ellipse_from_matrix, fit_ellipse_geometric, fit_frame_inverse
-from ._safe import safe_div, safe_sqrt
-from ._small import cholesky_solve_unrolled
-from ._solver import ArrowCholesky, LevenbergMarquardt
-from ._sphere import cone_from_conic, cone_matrix, inverse_intrinsics
-
-PARAMETER_NAMES = ("fx", "fy", "skew", "u0", "v0", "k1", "k2")
-"""Order of `Calibration.cov` and the keys of `Calibration.std` (estimated ones only)."""
+from .._parameters import PARAMETER_NAMES
+from ..geometry.algebra import cholesky_solve_unrolled, safe_div, safe_sqrt
+from ..geometry.distortion import distortion_jacobian, to_pixels, undistort
+from ..geometry.ellipse import (
+    EllipseFit,
+    ellipse_from_matrix,
+    fit_conic,
+    fit_ellipse_geometric,
+    fit_frame_inverse,
+)
+from ..geometry.sphere import cone_from_conic, cone_matrix, inverse_intrinsics
+from .solver import ArrowCholesky, LevenbergMarquardt
 
 UNDETERMINED_RELATIVE_STD = 0.05
 """A focal length whose relative standard deviation exceeds this is reported UNDETERMINED."""
@@ -202,8 +203,11 @@ class RefineData(NamedTuple):
     """Per-rig inputs of the refinement (flattened over the M = V·S sphere images)."""
 
     points: Float[Array, "M N 2"]
+    """Contour points in pixels, as observed (distorted); zero where not used."""
     weight: Float[Array, "M N"]
+    """1 for a used point, 0 otherwise."""
     usable: Bool[Array, " M"]
+    """Sphere images that take part."""
     fits: EllipseFit
     """Geometric ellipse fits (batched over M)."""
     q0: Float[Array, "M 3"]
@@ -213,8 +217,12 @@ class RefineData(NamedTuple):
 
 
 class Refinement(NamedTuple):
+    """The refined camera and sphere centres of one rig, with their covariance."""
+
     K: Float[Array, "3 3"]
+    """Intrinsics, pixels."""
     dist: Float[Array, "2"]
+    """`(k1, k2)`; zeros unless estimated."""
     q: Float[Array, "M 3"]
     """Sphere centres in radius units."""
     cov: Float[Array, "n n"]
@@ -373,64 +381,9 @@ def init_distortion(points, weight, usable, K, *, max_steps: int = 50):
     return sol.value, sol.result == optx.RESULTS.successful
 
 
-# --- the Cramér–Rao bound ------------------------------------------------------------------
-
-
-class CramerRao(eqx.Module):
-    """Cramér–Rao bound of the camera parameters for a true rig and pixel noise."""
-
-    std: dict[str, Float[Array, ""]]
-    """1-σ bound of each estimated parameter (`PARAMETER_NAMES`)."""
-    cov: Float[Array, "n n"]
-    """The bound on the covariance of those, in `PARAMETER_NAMES` order."""
-    names: tuple[str, ...] = eqx.field(static=True)
-
-
-def crlb(
-    K: Float[Array, "3 3"],
-    centres: Float[Array, "V S 3"],
-    radii: Float[Array, " S"] | float = 1.0,
-    n_points: int = 200,
-    noise_px: float = 1.0,
-    dist: Float[Array, "2"] | None = None,
-    *,
-    distortion: bool = False,
-    constraints: tuple[str, ...] = (),
-    principal_point: bool = False,
-    K_known: bool = False,
-) -> CramerRao:
-    """The Cramér–Rao bound of the intrinsics (and k1, k2) for a true rig and pixel noise.
-
-    Point-normal information of `n_points` contour points per sphere image, equally spaced
-    around each contour circle (as `synth.contour_samples`), with isotropic Gaussian noise of
-    `noise_px` pixels, every sphere centre free. `distortion`: k1, k2 are estimated too;
-    `constraints`, `principal_point` (known) and `K_known` fix parts of K as in `calibrate`.
-    jit-able and differentiable (e.g. by the sphere layout).
-    """
-    from .synth import contour_samples  # synth builds on this module's neighbours
-
-    dtype = K.dtype
-    n_views, n_spheres = centres.shape[:2]
-    radii = jnp.broadcast_to(jnp.asarray(radii, dtype), (n_spheres,))
-    dist = jnp.zeros(2, dtype) if dist is None else jnp.asarray(dist, dtype)
-    points = contour_samples(
-        jax.random.PRNGKey(0), K, centres, radii, n_points, noise_px=0.0, dist=dist
-    )
-    m = n_views * n_spheres
-    q = (centres / radii[None, :, None]).reshape(m, 3)
-    layout = Layout.make(constraints, principal_point, K_known, distortion, per_point=True)
-    fits = jax.vmap(fit_ellipse_geometric)(points.reshape(m, n_points, 2))
-    data = RefineData(
-        points.reshape(m, n_points, 2),
-        jnp.ones((m, n_points), dtype),
-        jnp.ones(m, bool),
-        fits,
-        q,
-        K,
-        dist,
-    )
-    y = jnp.zeros(layout.size + 3 * m, dtype)
-    cov = noise_px**2 * camera_covariance(y, data, layout)
-    names = layout.estimated
-    std = {name: jnp.sqrt(cov[i, i]) for i, name in enumerate(names)}
-    return CramerRao(std, cov, names)
+def is_undetermined(K, std):
+    """Whether a focal length's relative standard deviation exceeds the threshold."""
+    flags = [
+        std[n] > UNDETERMINED_RELATIVE_STD * K[i, i] for i, n in ((0, "fx"), (1, "fy")) if n in std
+    ]
+    return jnp.any(jnp.stack(flags)) if flags else jnp.array(False)

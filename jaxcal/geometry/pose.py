@@ -14,8 +14,8 @@ keeps its precision at small angles (arccos loses half the digits near 1).
 import jax.numpy as jnp
 from jaxtyping import Array, Bool, Float, Int
 
-from ._safe import safe_div, safe_norm, safe_sqrt
-from ._status import Status
+from .._status import Status
+from .algebra import safe_div, safe_norm, safe_sqrt
 
 COLLINEAR_TOLERANCE = 1e-6
 """Points whose second principal variance is below this fraction of the first are collinear."""

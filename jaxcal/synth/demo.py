@@ -8,6 +8,8 @@ from pathlib import Path
 
 import numpy as np
 
+from .placement import fits
+
 DEMO_K = np.array([[620.0, 0.0, 326.0], [0.0, 612.0, 236.0], [0.0, 0.0, 1.0]])
 """The demo's true intrinsics (pixels), for 640 × 480 images."""
 
@@ -40,7 +42,8 @@ def sphere_layout(
     gap=15.0,
     dist=None,
 ):
-    """Random centres of unit spheres whose images lie inside the image and apart.
+    """Random centres of unit spheres whose images lie inside the image and apart (`fits`
+    on the bounding boxes of their outlines, distorted when `dist` is given).
 
     **Arguments:**
 
@@ -73,11 +76,12 @@ def sphere_layout(
                     r2 = np.sum(x**2, axis=-1, keepdims=True)
                     pts = (x * (1 + k1 * r2 + k2 * r2 * r2)) @ K[:2, :2].T + K[:2, 2]
                 lo, hi = pts.min(axis=0), pts.max(axis=0)
-                inside = np.all(lo > margin) and hi[0] < w - 1 - margin and hi[1] < h - 1 - margin
-                apart = all(
-                    np.any(lo > b_hi + gap) or np.any(hi < b_lo - gap) for b_lo, b_hi in boxes
+                taken = (
+                    np.array([b[0] for b in boxes]).reshape(-1, 1, 2),
+                    np.array([b[1] for b in boxes]).reshape(-1, 1, 2),
                 )
-                if inside and apart:
+                box = (lo[None], hi[None])
+                if fits(box, taken, np.ones(len(boxes), bool), image_size, margin, gap, "box"):
                     boxes.append((lo, hi))
                     centres[v, s] = centre
                     break
@@ -96,7 +100,7 @@ def render_set(K, centres, image_size=(640, 480), *, dist=None, seed=0, supersam
     **Returns:** `(images, conics)`: `V` uint8 `(H, W, 3)` images in BGR order (for
     `cv2.imwrite`), and `(V, S, 3, 3)` exact sphere-image conics without distortion.
     """
-    from ._render import render
+    from .render import render
 
     images, conics = [], []
     for v, view in enumerate(np.asarray(centres, float)):

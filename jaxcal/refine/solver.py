@@ -22,7 +22,7 @@ import lineax as lx
 import optimistix as optx
 from jaxtyping import Array
 
-from ._small import cho_solve, cholesky_solve_unrolled, cholesky_unrolled
+from ..geometry.algebra import cho_solve, cholesky_solve_unrolled, cholesky_unrolled
 
 
 class ArrowCholesky(lx.AbstractLinearSolver):

@@ -19,8 +19,8 @@ import jax
 import jax.numpy as jnp
 from jaxtyping import Array, Float
 
-from ._conic import sampson_distance
-from ._sphere import inverse_intrinsics, sphere_conic
+from ..geometry.conic import sampson_distance
+from ..geometry.sphere import inverse_intrinsics, sphere_conic
 
 PARAMETERS = ("fx", "fy", "skew", "u0", "v0")
 
@@ -55,7 +55,7 @@ def contour_pixels(
 ) -> Float[Array, "M N 2"]:
     """Equally spaced noise-free contour points of unit spheres at `centres` (the start phase
     as `jaxcal.crlb`'s: `synth.contour_samples` with key 0)."""
-    from .synth import contour_samples
+    from ..geometry.sphere import contour_samples
 
     pts = contour_samples(jax.random.PRNGKey(0), K, centres[None], 1.0, n_points)
     return pts[0]
@@ -214,16 +214,16 @@ def estimate_all(points, mask=None, estimators=ESTIMATORS):
     """
     import numpy as np
 
-    from . import baselines
-    from ._calibrate import calibrate_batch
+    from .._calibrate import calibrate_batch
+    from ..baselines import calibrate_batch as baseline_batch
 
     calls = {
         "ICP (paper)": lambda: calibrate_batch(points, mask, method="icp", planes="first"),
         "OVP (paper)": lambda: calibrate_batch(points, mask, method="ovp", planes="first"),
         "ICP": lambda: calibrate_batch(points, mask, method="icp"),
         "OVP": lambda: calibrate_batch(points, mask, method="ovp"),
-        "CPP": lambda: baselines.calibrate_batch(points, mask, method="cpp"),
-        "dual": lambda: baselines.calibrate_batch(points, mask, method="dual"),
+        "CPP": lambda: baseline_batch(points, mask, method="cpp"),
+        "dual": lambda: baseline_batch(points, mask, method="dual"),
         "refined": lambda: calibrate_batch(points, mask, refine=True),
     }
     out = {}

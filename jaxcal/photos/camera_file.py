@@ -40,7 +40,8 @@ from pathlib import Path
 import equinox as eqx
 import numpy as np
 
-from ._refine import PARAMETER_NAMES
+from .._parameters import PARAMETER_NAMES
+from .._status import status_name
 
 FORMATS = ("yaml", "json", "colmap")
 _EXTENSIONS = {".yaml": "yaml", ".yml": "yaml", ".json": "json", ".txt": "colmap"}
@@ -135,7 +136,7 @@ class Camera(eqx.Module):
                 "index a calibrate_batch result first"
             )
         status = calibration.status
-        name = getattr(status, "name", None) or _status_name(int(np.asarray(status)))
+        name = getattr(status, "name", None) or status_name(int(np.asarray(status)))
         meta = {"status": name, **(metadata or {})}
         return cls(
             K=K,
@@ -152,15 +153,6 @@ class Camera(eqx.Module):
         K, d = self.K, self.dist
         values = (K[0, 0], K[1, 1], K[0, 1], K[0, 2], K[1, 2], d[0], d[1])
         return {n: float(v) for n, v in zip(PARAMETER_NAMES, values, strict=True)}
-
-
-def _status_name(value: int) -> str:
-    from ._status import Status
-
-    try:
-        return Status(value).name
-    except ValueError:
-        return str(value)
 
 
 def _format(path: Path, format: str | None) -> str:

@@ -1,0 +1,185 @@
+"""Photos to cameras: detection, calibration and sphere centres from image files.
+
+The library side of `jaxcal calibrate` and `jaxcal locate`; pixels follow OpenCV (x right,
+y down, origin at the centre of the top-left pixel), camera frames x right, y down, z forward.
+"""
+
+import warnings
+from typing import NamedTuple
+
+import numpy as np
+
+from ._calibrate import calibrate
+from ._status import Status
+from .photos.camera_file import Camera
+from .photos.frames import detect_images, stack_contours
+from .photos.locate import sphere_centres
+
+MIN_SPHERE_IMAGES = 3
+"""Sphere images needed in total (all images together) by the linear start: each sphere
+image's support plane needs two other sphere images for its vanishing line, and gives two
+constraints on ω; 3 planes fix ω's 5 unknowns (2 suffice with zero skew, 1 with zero skew and a
+known principal point), so 3 sphere images are the least in every case."""
+
+
+class CalibrationRun(NamedTuple):
+    """What `calibrate_images` did."""
+
+    calibration: object
+    """The `Calibration`."""
+    images: list
+    """The images as read (`cv2.imread`)."""
+    contours: list
+    """For each image, the detected `(N, 2)` outlines in pixels, left to right."""
+    points: object
+    """`(V, S, N, 2)` padded outlines in pixels, as given to `calibrate`."""
+    mask: object
+    """`(V, S, N)` bool, True for the detected points."""
+    used: object
+    """`(V, S, N)` bool, the mask of the final calibration (poor fits left out)."""
+    image_size: tuple
+    """`(width, height)` in pixels."""
+
+
+def calibrate_images(
+    paths,
+    *,
+    radius=1.0,
+    method="icp",
+    constraints=(),
+    principal_point=None,
+    distortion=False,
+    refine=True,
+    detect_options=None,
+    drop_poor_fits=True,
+    log=None,
+) -> CalibrationRun:
+    """Detect the spheres in the images of one camera and calibrate it.
+
+    With `drop_poor_fits`, while the calibration is `POOR_FIT` the sphere image that fits
+    worst is left out and the camera recalibrated (at most half of them, and never below
+    `MIN_SPHERE_IMAGES`).
+
+    **Arguments:**
+
+    - `paths`: image files of one camera, all of one size.
+    - `radius`: the spheres' radius (the centres come out in its units).
+    - `method`, `constraints`, `principal_point`, `distortion`, `refine`: as for `calibrate`.
+    - `detect_options`: passed to `detect_spheres` (`max_spheres`, `min_radius`, ...).
+    - `drop_poor_fits`: leave out poorly fitting sphere images one at a time (above).
+    - `log`: a function of one string told each step (e.g. `print`); None: silent.
+
+    **Returns:** a `CalibrationRun`.
+
+    **Raises:** `OSError` for an unreadable image; `ValueError` for images of different sizes,
+    an image with no sphere, fewer than `MIN_SPHERE_IMAGES` sphere images, and every failure
+    of `calibrate`.
+    """
+    log = log or (lambda message: None)
+    paths = [str(p) for p in paths]
+    images, contours, size = detect_images(paths, **(detect_options or {}))
+    for path, found in zip(paths, contours, strict=True):
+        log(f"{path}: {len(found)} sphere(s)")
+    empty = [p for p, found in zip(paths, contours, strict=True) if not found]
+    if empty:
+        raise ValueError(
+            f"no sphere found in {', '.join(empty)}; remove the image or check the detection "
+            "(--min-radius)"
+        )
+    total = sum(len(found) for found in contours)
+    if total < MIN_SPHERE_IMAGES:
+        raise ValueError(
+            f"only {total} sphere image(s) in {len(paths)} image(s); calibration needs at least "
+            f"{MIN_SPHERE_IMAGES} in total over all images (each sphere image's support plane "
+            "needs two others; 3 planes fix the 5 unknowns of K)"
+        )
+    points, mask = stack_contours(contours)
+    if principal_point is not None:
+        w, h = size
+        u, v = principal_point
+        if not (-0.5 <= u <= w - 0.5 and -0.5 <= v <= h - 0.5):
+            raise ValueError(f"principal point {u:g},{v:g} lies outside the {w} x {h} px image")
+    log(
+        f"calibrating from {total} sphere images in {len(paths)} image(s), method {method}"
+        + (", refining" if refine else "")
+        + (" with distortion" if distortion else "")
+        + (" (compiling takes a while the first time)" if refine else "")
+    )
+    options = dict(
+        method=method,
+        refine=refine,
+        distortion=distortion,
+        radii=np.full(points.shape[1], float(radius)),
+        constraints=tuple(constraints),
+        principal_point=principal_point,
+    )
+
+    def run(used):
+        with warnings.catch_warnings(record=True) as caught:
+            warnings.simplefilter("always")
+            return calibrate(points, used, **options), caught
+
+    used = mask.copy()
+    cal, caught = run(used)
+    poor = getattr(Status, "POOR_FIT", None)
+    # Left out one at a time, the worst first: one wrong outline can spoil K enough that good
+    # ones look poor too. Same shapes, so no recompilation.
+    while drop_poor_fits and poor is not None and cal.status == poor:
+        excess = np.asarray(getattr(cal, "fit_excess", np.zeros(used.shape[:2])), float)
+        flagged = np.asarray(cal.sphere_status) == poor
+        remaining = int(used.any(-1).sum()) - 1
+        if remaining < max(MIN_SPHERE_IMAGES, total // 2):
+            break
+        v, s = np.unravel_index(np.argmax(np.where(flagged, excess, -np.inf)), flagged.shape)
+        log(
+            f"leaving out sphere {s} of {paths[v]}: its outline does not fit the calibrated "
+            f"sphere model (excess {excess[v, s]:.0f}); recalibrating"
+        )
+        used[v, s] = False
+        cal, caught = run(used)
+    for w in caught:
+        warnings.warn_explicit(w.message, w.category, w.filename, w.lineno)
+    return CalibrationRun(cal, images, contours, points, mask, used, size)
+
+
+def locate_images(paths, camera: Camera, radius=1.0, *, detect_options=None, log=None):
+    """Detect the spheres in images of a calibrated camera and locate their centres.
+
+    **Arguments:**
+
+    - `paths`: image files of the camera, of its `image_size`.
+    - `camera`: the calibrated `Camera` (K and distortion).
+    - `radius`: the spheres' radius; the centres come out in its units.
+    - `detect_options`: passed to `detect_spheres`; `log`: as for `calibrate_images`.
+
+    **Returns:** for each image `{"image": path, "centres": [[x, y, z], ...]}` in the camera
+    frame (x right, y down, z forward), the spheres left to right; empty where none was found.
+
+    **Raises:** `OSError` for an unreadable image; `ValueError` for an image of another size
+    than the camera's, or a distortion that is not invertible at some outline points.
+    """
+    log = log or (lambda message: None)
+    paths = [str(p) for p in paths]
+    _, contours, _ = detect_images(
+        paths,
+        description="locating spheres",
+        same_size=False,
+        expected_size=tuple(camera.image_size),
+        **(detect_options or {}),
+    )
+    dist = camera.dist if np.any(camera.dist != 0) else None
+    results = []
+    for path, found in zip(paths, contours, strict=True):
+        centres = []
+        if found:
+            points, mask = stack_contours([found])
+            X, ok = sphere_centres(points[0], mask[0], camera.K, float(radius), dist)
+            if not np.all(ok):
+                raise ValueError(
+                    f"{path}: the camera's distortion is not invertible at some outline points"
+                )
+            centres = X.tolist()
+        else:
+            log(f"warning: no sphere found in {path}")
+        results.append({"image": path, "centres": centres})
+    return results

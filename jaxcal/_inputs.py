@@ -1,0 +1,180 @@
+"""The eager API's side: validating what a user passed, and turning a failed status into an
+error or a warning that names the cause.
+
+Every eager entry point (`calibrate`, `calibrate_cameras`, `baselines.calibrate`) validates
+its arguments here and raises `ValueError` for a failed result; the batched entry points
+validate the same way but report each rig's outcome as a status instead.
+"""
+
+import warnings
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+
+from ._linear import omega_basis
+from ._prepare import MIN_POINTS
+from ._quality import POOR_FIT_THRESHOLD
+from ._status import SPHERE_FAULTS, Status
+from .refine.refine import UNDETERMINED_RELATIVE_STD
+
+
+def check_options(method, planes, constraints):
+    if method not in ("icp", "ovp"):
+        raise ValueError(f"method must be 'icp' or 'ovp', got {method!r}")
+    if planes not in ("all", "first"):
+        raise ValueError(f"planes must be 'all' or 'first', got {planes!r}")
+    if isinstance(constraints, str):
+        constraints = (constraints,)
+    constraints = tuple(sorted(set(constraints)))
+    omega_basis(constraints, False)  # validates the names
+    return constraints
+
+
+def as_extra(value, name, shape, dtype, batch_size):
+    """Validate an optional per-rig input (`principal_point`, `radii`, `K`): returns the array
+    and its vmap axis (0 when given per rig, None when shared)."""
+    if value is None:
+        return None, None
+    try:
+        arr = jnp.asarray(value, dtype)
+    except (TypeError, ValueError) as error:
+        raise ValueError(f"{name} must be a real array of shape {shape}, got {value!r}") from error
+    if arr.shape == shape:
+        return arr, None
+    if batch_size is not None and arr.shape == (batch_size, *shape):
+        return arr, 0
+    want = f"{shape}" + (f" or {(batch_size, *shape)}" if batch_size is not None else "")
+    raise ValueError(f"{name} must have shape {want}, got {tuple(arr.shape)}")
+
+
+def check_extras(pts, principal_point, radii, K, batch: bool):
+    dtype = pts.dtype
+    n_spheres = pts.shape[-3]
+    batch_size = pts.shape[0] if batch else None
+    pp = as_extra(principal_point, "principal_point", (2,), dtype, batch_size)
+    r = as_extra(radii, "radii", (n_spheres,), dtype, batch_size)
+    k = as_extra(K, "K", (3, 3), dtype, batch_size)
+    if r[0] is not None and not bool(jnp.all(r[0] > 0)):
+        raise ValueError("radii must be positive")
+    if k[0] is not None:
+        upper = bool(jnp.all(k[0][..., 1, 0] == 0) & jnp.all(k[0][..., 2, :2] == 0))
+        if not upper or not bool(jnp.all(k[0][..., 2, 2] == 1)):
+            raise ValueError("K must be upper triangular with K[2, 2] == 1")
+    return pp, r, k
+
+
+def as_points(points, mask, batch: bool):
+    """Validate shapes and dtypes; returns float arrays and a bool mask."""
+    arr = np.asarray(points) if not isinstance(points, jax.Array) else points
+    want = "(B, V, S, N, 2)" if batch else "(V, S, N, 2)"
+    ndim = 5 if batch else 4
+    if not (jnp.issubdtype(arr.dtype, jnp.floating) or jnp.issubdtype(arr.dtype, jnp.integer)):
+        raise ValueError(f"points must be a real array, got dtype {arr.dtype}")
+    if arr.ndim != ndim or arr.shape[-1] != 2:
+        hint = " (one view? use points[None])" if not batch and arr.ndim == 3 else ""
+        raise ValueError(f"points must have shape {want}, got {tuple(arr.shape)}{hint}")
+    if min(arr.shape[-4:-1]) == 0:
+        raise ValueError(
+            f"points must have at least one view, sphere image and point: shape {want}, got "
+            f"{tuple(arr.shape)}"
+        )
+    if arr.dtype == np.float64 and not jax.config.jax_enable_x64:
+        warnings.warn(
+            "float64 points are computed in float32 because JAX's x64 mode is off; call "
+            "jax.config.update('jax_enable_x64', True) first for full precision",
+            stacklevel=3,
+        )
+    if not jnp.issubdtype(arr.dtype, jnp.floating):
+        arr = arr.astype(jnp.result_type(float))
+    arr = jnp.asarray(arr)
+    if mask is None:
+        m = jnp.ones(arr.shape[:-1], bool)
+    else:
+        m = jnp.asarray(mask)
+        if m.shape != arr.shape[:-1]:
+            raise ValueError(f"mask must have shape {tuple(arr.shape[:-1])}, got {tuple(m.shape)}")
+        if m.dtype != bool:
+            raise ValueError(f"mask must be boolean, got dtype {m.dtype}")
+    return arr, m
+
+
+def raise_for_status(cal, planes: str) -> None:
+    status = Status(int(cal.status))
+    if status in (Status.OK, Status.UNDETERMINED, Status.POOR_FIT):
+        return
+    sphere_status = np.asarray(cal.sphere_status)
+    if status in SPHERE_FAULTS:
+        view, sphere = (int(i) for i in np.argwhere(sphere_status == status)[0])
+        cause = {
+            Status.NON_FINITE_INPUT: "has NaN or inf among its valid points",
+            Status.TOO_FEW_POINTS: f"has fewer than {MIN_POINTS} valid points",
+            Status.NOT_AN_ELLIPSE: (
+                "does not determine an ellipse (collinear points, fewer than 5 distinct "
+                "points, or hyperbola-shaped points)"
+            ),
+        }[status]
+        raise ValueError(f"{status.name}: sphere image {sphere} of view {view} {cause}")
+    usable = int(np.sum(sphere_status == Status.OK))
+    message = {
+        Status.TOO_FEW_SPHERES: (
+            f"only {usable} usable sphere image(s) and too few support planes for the unknowns: "
+            "each plane gives 2 constraints and needs 2 other sphere images; calibration needs "
+            "3 planes (5 unknowns), 2 with zero skew, 1 with zero skew and a known principal "
+            "point"
+            + (
+                "; planes='first' gives one plane per view of 3 spheres"
+                if planes == "first"
+                else ""
+            )
+        ),
+        Status.DEGENERATE_CONFIGURATION: (
+            "the sphere images do not determine ω (sphere centres collinear with the camera "
+            "centre, every sphere centre in one plane through the camera centre so that the "
+            "vanishing points coincide, or the same support plane every time); move the "
+            "spheres apart"
+        ),
+        Status.NOT_POSITIVE_DEFINITE: (
+            "the least-squares image of the absolute conic is not positive definite: the "
+            "contours are too noisy for this configuration; add sphere images or constraints"
+        ),
+        Status.NOT_CONVERGED: (
+            "the refinement stopped at its step limit (or undistortion did not converge: "
+            "distortion too strong for the contours' extent); check the data, or add "
+            "constraints or a known K"
+        ),
+    }.get(status, status.name)
+    raise ValueError(f"{status.name}: {message}")
+
+
+def poor_fit_message(cal) -> str:
+    flagged = np.argwhere(np.asarray(cal.sphere_status) == Status.POOR_FIT)
+    excess = np.asarray(cal.fit_excess)
+    images = ", ".join(
+        f"sphere image {s} of view {v} (excess {excess[v, s]:.0f})" for v, s in flagged
+    )
+    return (
+        f"POOR_FIT: the contours do not fit the sphere model under the calibrated K: {images} "
+        f"(threshold {POOR_FIT_THRESHOLD:g}, ≈ χ² with 2 degrees of freedom for a true sphere "
+        "image). A contour matched to the wrong sphere, an object that is not a sphere, or an "
+        "occluded contour; the values are returned but should not be trusted."
+    )
+
+
+def undetermined_message(cal) -> str:
+    parts = []
+    for i, name in ((0, "fx"), (1, "fy")):
+        if name in cal.std:
+            rel = float(cal.std[name]) / float(cal.K[i, i])
+            if rel > UNDETERMINED_RELATIVE_STD:
+                parts.append(
+                    f"{name} = {float(cal.K[i, i]):.1f} ± {float(cal.std[name]):.1f} px "
+                    f"({100 * rel:.0f} %)"
+                )
+    return (
+        "UNDETERMINED: the sphere contours do not determine the focal length: "
+        + ", ".join(parts)
+        + ". Radial distortion mimics the only focal information in sphere images; fix it with "
+        "a known K or focal length (K=...), a known principal point, several cameras seeing the "
+        "same spheres, or more and larger sphere images spread to the image corners."
+    )

@@ -1,0 +1,4 @@
+"""The command line: `jaxcal calibrate`, `locate`, `demo` (see `jaxcal --help`)."""
+
+from .main import build_parser as build_parser
+from .main import main as main

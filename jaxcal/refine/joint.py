@@ -1,0 +1,337 @@
+"""The joint problem of several cameras seeing the same spheres: residuals, Jacobian blocks,
+the Levenberg–Marquardt refinement and the covariance.
+
+Unknowns: every camera's free intrinsics (and k1, k2), every pose but camera 0's (camera 0's
+frame is the world) as a left rotation increment and a translation, and every world sphere
+centre in radius units. Each image's residuals depend on its camera's parameters and on one
+world centre, so the normal equations are arrow-shaped with the cameras as the global block
+(`C × intrinsics + 6 (C − 1)`) and 3 × 3 blocks per world centre; the steps go through its
+Schur complement. The Jacobian's non-zero blocks come from `jacfwd` of one image, vmapped over
+the images (a `custom_jvp` on the residual), not from `jacfwd` of the whole problem.
+"""
+
+import functools
+from typing import NamedTuple
+
+import equinox as eqx
+import jax
+import jax.numpy as jnp
+import jax.scipy.linalg as jsl
+import lineax as lx
+import numpy as np
+import optimistix as optx
+from jax.custom_derivatives import SymbolicZero
+from jaxtyping import Array, Bool, Float
+
+from ..geometry.pose import rotation_from_vector
+from .refine import (
+    Layout,
+    camera_from_params,
+    named_jacobian,
+    point_geometry,
+    point_residuals,
+    statistics_residuals,
+)
+from .solver import ArrowCholesky, LevenbergMarquardt
+
+# --- the linear solver: arrow-shaped normal equations with a dense Schur complement ----------
+
+
+class _ArrowDenseSchur(ArrowCholesky):
+    """`ArrowCholesky` whose Schur complement is factored by LAPACK: the camera block of a rig
+    (tens of parameters) is too large to unroll."""
+
+    def schur_solve(self, schur, rhs):
+        return _dense_spd_solve(schur, rhs)
+
+
+def _dense_spd_solve(a, b):
+    """Solve with a symmetric positive semidefinite `a` (Jacobi-scaled Cholesky; rows and
+    columns that are exactly zero give zero)."""
+    d = jnp.sqrt(jnp.where(jnp.diag(a) > 0, jnp.diag(a), 1.0))
+    scaled = a / (d[:, None] * d[None, :])
+    n = a.shape[0]
+    chol = jnp.linalg.cholesky(scaled + 1e-14 * jnp.eye(n, dtype=a.dtype))
+    return jsl.cho_solve((chol, True), b / d) / d
+
+
+def _solver(rtol, atol, n_global):
+    lm = LevenbergMarquardt(rtol=rtol, atol=atol, n_global=n_global)
+    descent = optx.DampedNewtonDescent(linear_solver=_ArrowDenseSchur(n_global=n_global))
+    return eqx.tree_at(lambda s: s.descent, lm, descent)
+
+
+# --- the joint problem -----------------------------------------------------------------------
+
+
+# The fields deliberately mirror `RefineData`'s (one camera's inputs), with a camera axis.
+class JointData(NamedTuple):
+    """Inputs of the joint refinement of one rig (images flattened, M = V·S)."""
+
+    points: Float[Array, "C M N 2"]
+    weight: Float[Array, "C M N"]
+    usable: Bool[Array, "C M"]
+    """Sphere images used (their camera usable too)."""
+    fits: object
+    """`EllipseFit` batched over `(C, M)`."""
+    camera_ok: Bool[Array, " C"]
+    K0: Float[Array, "C 3 3"]
+    dist0: Float[Array, "C 2"]
+    R0: Float[Array, "C 3 3"]
+    t0: Float[Array, "C 3"]
+    X0: Float[Array, "M 3"]
+    """Starting world centres."""
+    radius: Float[Array, " M"]
+    scale: Float[Array, ""]
+    """World units of one unit of a translation or centre parameter: the mean camera distance."""
+
+
+def _camera_slices(n_cameras: int, n_int: int):
+    """Offsets into the global block: camera c's intrinsics, then (c > 0) its 6 pose values."""
+    slices, offset = [], 0
+    for c in range(n_cameras):
+        size = n_int + (6 if c else 0)
+        slices.append((offset, size))
+        offset += size
+    return slices, offset
+
+
+def _unpack(y, data: JointData, layout: Layout):
+    n_cameras = data.K0.shape[0]
+    slices, n_global = _camera_slices(n_cameras, layout.size)
+    Ks, dists, Rs, ts, blocks = [], [], [], [], []
+    for c, (offset, size) in enumerate(slices):
+        p = y[offset : offset + size]
+        blocks.append(p)
+        K, dist = camera_from_params(p[: layout.size], data.K0[c], data.dist0[c], layout)
+        if c == 0:
+            R, t = data.R0[0], data.t0[0]
+        else:
+            pose = p[layout.size :]
+            R = rotation_from_vector(pose[:3]) @ data.R0[c]
+            t = data.t0[c] + data.scale * pose[3:]
+        Ks.append(K)
+        dists.append(dist)
+        Rs.append(R)
+        ts.append(t)
+    delta = y[n_global:].reshape(-1, 3)
+    X = data.X0 + data.scale * delta
+    return jnp.stack(Ks), jnp.stack(dists), jnp.stack(Rs), jnp.stack(ts), X, blocks, delta
+
+
+def _image_residuals(K, dist, R, t, X, data: JointData, layout: Layout):
+    """(C, M, k) residuals of every image: 5 statistics, or N per-point Sampson distances."""
+    q = (jnp.einsum("cij,mj->cmi", R, X) + t[:, None, :]) / data.radius[None, :, None]
+    if layout.per_point:
+        geometry = jax.vmap(jax.vmap(point_geometry, in_axes=(0, None, None)))(data.points, K, dist)
+        r = jax.vmap(jax.vmap(point_residuals))(q, geometry, data.weight)
+    else:
+        r = jax.vmap(jax.vmap(statistics_residuals, in_axes=(0, None, 0)))(q, K, data.fits)
+    return jnp.where(data.usable[..., None], r, 0.0)
+
+
+def _pins(y, data: JointData, layout: Layout):
+    """Residuals that pin unused parameters (an unusable camera's, an unseen centre's) to zero;
+    linear in `y`."""
+    n_cameras = data.K0.shape[0]
+    slices, n_global = _camera_slices(n_cameras, layout.size)
+    seen = jnp.any(data.usable, axis=0)
+    pins = [jnp.where(data.camera_ok[c], 0.0, y[o : o + n]) for c, (o, n) in enumerate(slices)]
+    delta = y[n_global:].reshape(-1, 3)
+    pins.append(jnp.where(seen[:, None], 0.0, delta).reshape(-1))
+    return jnp.concatenate(pins)
+
+
+def _residuals_direct(y, data: JointData, layout: Layout):
+    K, dist, R, t, X, _, _ = _unpack(y, data, layout)
+    r = _image_residuals(K, dist, R, t, X, data, layout)
+    return jnp.concatenate([r.reshape(-1), _pins(y, data, layout)])
+
+
+def _camera_params(y, n_cameras: int, layout: Layout):
+    """`(C, size + 6)`: every camera's intrinsics and pose parameters (camera 0's pose zeros)."""
+    slices, _ = _camera_slices(n_cameras, layout.size)
+    rows = [jnp.concatenate([y[: layout.size], jnp.zeros(6, y.dtype)])]
+    rows += [y[o : o + n] for o, n in slices[1:]]
+    return jnp.stack(rows)
+
+
+def _one_image(p, delta, camera, image, X0, radius, scale, layout: Layout):
+    """Residuals of one sphere image from its camera's parameters `p` (intrinsics, pose) and
+    its world centre's `delta`; `camera = (K0, dist0, R0, t0)`, `image = (points, weight, fit,
+    usable)`."""
+    K0, dist0, R0, t0 = camera
+    points, weight, fit, usable = image
+    K, dist = camera_from_params(p[: layout.size], K0, dist0, layout)
+    pose = p[layout.size :]
+    R = rotation_from_vector(pose[:3]) @ R0
+    t = t0 + scale * pose[3:]
+    q = (R @ (X0 + scale * delta) + t) / radius
+    if layout.per_point:
+        r = point_residuals(q, point_geometry(points, K, dist), weight)
+    else:
+        r = statistics_residuals(q, K, fit)
+    return jnp.where(usable, r, 0.0)
+
+
+def _image_jacobians(y, data: JointData, layout: Layout):
+    """Residuals `(C, M, k)` and their derivatives by the image's camera parameters
+    `(C, M, k, size + 6)` and by its centre's `(C, M, k, 3)`: the only non-zero blocks of the
+    joint Jacobian, from `jacfwd` of one image (size + 9 tangents) vmapped over the images,
+    instead of `jacfwd` of the whole problem (`n_global + 3M` tangents through every image)."""
+    n_cameras = data.K0.shape[0]
+    _, n_global = _camera_slices(n_cameras, layout.size)
+    params = _camera_params(y, n_cameras, layout)
+    delta = y[n_global:].reshape(-1, 3)
+
+    def value_and_jac(p, d, camera, image, x0, radius):
+        f = lambda p_, d_: _one_image(p_, d_, camera, image, x0, radius, data.scale, layout)  # noqa: E731
+        jp, jd = jax.jacfwd(f, argnums=(0, 1))(p, d)
+        return f(p, d), jp, jd
+
+    over_images = jax.vmap(value_and_jac, in_axes=(None, 0, None, 0, 0, 0))
+    over_cameras = jax.vmap(over_images, in_axes=(0, None, 0, 0, None, None))
+    camera = (data.K0, data.dist0, data.R0, data.t0)
+    image = (data.points, data.weight, data.fits, data.usable)
+    return over_cameras(params, delta, camera, image, data.X0, data.radius)
+
+
+@functools.partial(jax.custom_jvp, nondiff_argnums=(2,))
+def joint_residuals(y, data: JointData, layout: Layout):
+    """All residuals of the joint problem (pixels), then pins of unused parameters.
+
+    Its derivative by `y` is built from the per-image blocks (`_image_jacobians`), which is
+    what `optimistix` linearises and the covariance differentiates; derivatives by `data`
+    (the points, for implicit differentiation of the solution) go the direct way."""
+    return _residuals_direct(y, data, layout)
+
+
+@functools.partial(joint_residuals.defjvp, symbolic_zeros=True)
+def _joint_residuals_jvp(layout, primals, tangents):
+    y, data = primals
+    y_dot, data_dot = tangents
+    n_cameras, n_images = data.usable.shape
+    r, jac_p, jac_x = _image_jacobians(y, data, layout)
+    out = jnp.concatenate([r.reshape(-1), _pins(y, data, layout)])
+    if isinstance(y_dot, SymbolicZero):
+        out_dot = jnp.zeros_like(out)
+    else:
+        _, n_global = _camera_slices(n_cameras, layout.size)
+        p_dot = _camera_params(y_dot, n_cameras, layout)
+        d_dot = y_dot[n_global:].reshape(n_images, 3)
+        r_dot = jnp.einsum("cmkp,cp->cmk", jac_p, p_dot) + jnp.einsum("cmkj,mj->cmk", jac_x, d_dot)
+        out_dot = jnp.concatenate([r_dot.reshape(-1), _pins(y_dot, data, layout)])
+    leaves = jax.tree_util.tree_leaves(data_dot)
+    if not all(isinstance(leaf, SymbolicZero) for leaf in leaves):
+        primal_leaves, tree = jax.tree_util.tree_flatten(data)
+        dots = [
+            _zero_tangent(x) if isinstance(t, SymbolicZero) else t
+            for x, t in zip(primal_leaves, leaves, strict=True)
+        ]
+        _, extra = jax.jvp(
+            lambda d: _residuals_direct(y, d, layout),
+            (data,),
+            (jax.tree_util.tree_unflatten(tree, dots),),
+        )
+        out_dot = out_dot + extra
+    return out, out_dot
+
+
+def _zero_tangent(x):
+    x = jnp.asarray(x)
+    if jnp.issubdtype(x.dtype, jnp.inexact):
+        return jnp.zeros_like(x)
+    return np.zeros(x.shape, jax.dtypes.float0)
+
+
+class JointResult(NamedTuple):
+    K: Array
+    dist: Array
+    R: Array
+    t: Array
+    X: Array
+    cov: Array
+    """(C, n, n) per camera, in `names` order."""
+    rms_px: Array
+    converged: Array
+    steps: Array
+    undistorted_ok: Array
+    y: Array
+    """The solution's parameter vector."""
+    sigma2: Array
+    """σ̂² = SSR / (residuals − parameters), pixels²."""
+
+
+def refine_joint(
+    data: JointData,
+    layout: Layout,
+    *,
+    max_steps: int = 100,
+    rtol: float = 1e-6,
+    atol=1e-7,
+    covariance: bool = True,
+) -> JointResult:
+    """Levenberg–Marquardt on the joint problem from its start (`optimistix.least_squares`).
+    `covariance=False` skips the covariance (zeros): a stage whose result only starts another."""
+    n_cameras, n_images = data.usable.shape
+    _, n_global = _camera_slices(n_cameras, layout.size)
+    dtype = data.K0.dtype
+    fn = lambda y, args: joint_residuals(y, data, layout)  # noqa: E731
+    y0 = jnp.zeros(n_global + 3 * n_images, dtype)
+    floor = 1000 * float(jnp.finfo(dtype).eps)
+    solver = _solver(max(rtol, floor), max(atol, floor), n_global)
+    sol = optx.least_squares(
+        fn, solver, y0, max_steps=max_steps, throw=False, adjoint=optx.ImplicitAdjoint()
+    )
+    y = sol.value
+    K, dist, R, t, X, _, _ = _unpack(y, data, layout)
+
+    r = _image_residuals(K, dist, R, t, X, data, layout)
+    ssr_c = jnp.sum(r * r, axis=(1, 2))
+    if not layout.per_point:
+        ssr_c = ssr_c + jnp.sum(jnp.where(data.usable, data.fits.ssr_px, 0.0), axis=1)
+    count_c = jnp.sum(data.weight * data.usable[..., None], axis=(1, 2))
+    seen = jnp.any(data.usable, axis=0)
+    n_params = (
+        jnp.sum(data.camera_ok) * layout.size + 6 * jnp.sum(data.camera_ok[1:]) + 3 * jnp.sum(seen)
+    )
+    sigma2 = jnp.sum(ssr_c) / jnp.maximum(jnp.sum(count_c) - n_params, 1.0)
+    if covariance:
+        cov = sigma2 * joint_covariance(y, data, layout)
+    else:
+        n = len(layout.estimated) + 6
+        cov = jnp.zeros((n_cameras, n, n), dtype)
+    rms = jnp.sqrt(ssr_c / jnp.maximum(count_c, 1.0))
+    if layout.per_point:
+        geometry = jax.vmap(jax.vmap(point_geometry, in_axes=(0, None, None)))(data.points, K, dist)
+        undistorted_ok = jnp.all(geometry.converged | (data.weight == 0) | ~data.usable[..., None])
+    else:
+        undistorted_ok = jnp.array(True)
+    converged = sol.result == optx.RESULTS.successful
+    return JointResult(
+        K, dist, R, t, X, cov, rms, converged, sol.stats["num_steps"], undistorted_ok, y, sigma2
+    )
+
+
+def joint_covariance(y, data: JointData, layout: Layout):
+    """Per camera, `(JᵀJ)⁻¹` of its named intrinsics and pose with everything else free (the
+    inverse Schur complement's diagonal blocks), for unit pixel noise. `(C, n, n)`."""
+    n_cameras = data.K0.shape[0]
+    slices, n_global = _camera_slices(n_cameras, layout.size)
+    jac = jax.jacfwd(joint_residuals)(y, data, layout)
+    schur = _ArrowDenseSchur(n_global=n_global).init(lx.MatrixLinearOperator(jac), {})[-1]
+    cov_g = jax.vmap(lambda e: _dense_spd_solve(schur, e))(jnp.eye(n_global, dtype=y.dtype))
+    n_named = len(layout.estimated)
+    out = []
+    for c, (offset, size) in enumerate(slices):
+        block = cov_g[offset : offset + size, offset : offset + size]
+        g = jnp.zeros((n_named + 6, size), y.dtype)
+        g = g.at[:n_named, : layout.size].set(named_jacobian(data.K0[c], layout))
+        if c:
+            pose_scale = jnp.concatenate([jnp.ones(3, y.dtype), jnp.full(3, data.scale)])
+            g = g.at[n_named:, layout.size :].set(jnp.diag(pose_scale))
+        out.append(g @ block @ g.T)
+    return jnp.stack(out)
+
+
+# --- one rig ------------------------------------------------------------------------------
