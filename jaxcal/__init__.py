@@ -51,9 +51,13 @@ from .geometry import translation_error as translation_error
 from .geometry import vanishing_point as vanishing_point
 from .geometry.pose import camera_centres as camera_centres
 from .photos import Camera as Camera
+from .photos import Rig as Rig
+from .photos import RigCamera as RigCamera
 from .photos import detect_spheres as detect_spheres
 from .photos import load_camera as load_camera
+from .photos import load_rig as load_rig
 from .photos import save_camera as save_camera
+from .photos import save_rig as save_rig
 from .photos import sphere_centre as sphere_centre
 from .photos import write_report as write_report
 from .refine import CramerRao as CramerRao

@@ -15,3 +15,7 @@ from .locate import padded_length as padded_length
 from .locate import sphere_centre as sphere_centre
 from .locate import sphere_centres as sphere_centres
 from .report import write_report as write_report
+from .rig_file import Rig as Rig
+from .rig_file import RigCamera as RigCamera
+from .rig_file import load_rig as load_rig
+from .rig_file import save_rig as save_rig
