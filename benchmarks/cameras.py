@@ -25,11 +25,16 @@ of the normalised errors (estimate − truth) / σ of fx and k1.
 """
 
 import argparse
+import os
 import pathlib
 import sys
 import time
 
-import jax
+# Every core a JAX device (the batches spread over them) unless XLA_FLAGS is set: before
+# `import jaxcal`, which starts JAX.
+os.environ.setdefault("XLA_FLAGS", f"--xla_force_host_platform_device_count={os.cpu_count()}")
+
+import jax  # noqa: E402
 
 jax.config.update("jax_enable_x64", True)
 
@@ -87,7 +92,11 @@ def main(argv=None):
     start = time.perf_counter()
     joint = run()
     compile_s = time.perf_counter() - start
+    cpu_start = time.process_time()
     seconds = median_seconds(run, args.repeats)
+    # CPU seconds of this process per batch: on a shared machine the wall time also counts
+    # the other processes' share of the cores.
+    cpu_seconds = (time.process_time() - cpu_start) / args.repeats
     start = time.perf_counter()
     alone = jax.block_until_ready(
         jaxcal.calibrate_cameras_batch(
@@ -149,7 +158,8 @@ def main(argv=None):
     print(f"joint LM steps: median {np.median(np.asarray(joint.steps)):.0f}")
     print(
         f"calibrate_cameras_batch: {args.rigs / seconds:.2f} rigs/s "
-        f"({seconds:.2f} s per batch of {args.rigs}; first call with compile {compile_s:.0f} s; "
+        f"({seconds:.2f} s per batch of {args.rigs}, {cpu_seconds:.2f} CPU s; "
+        f"first call with compile {compile_s:.0f} s; "
         f"single-refined variant compile + run {compile_alone_s:.0f} s)"
     )
 

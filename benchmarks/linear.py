@@ -10,10 +10,16 @@ the ratios, and how far the two implementations' K agree.
 """
 
 import argparse
+import os
 import pathlib
 import sys
+import time
 
-import jax
+# Every core a JAX device (the batches spread over them) unless XLA_FLAGS is set: before
+# `import jaxcal`, which starts JAX.
+os.environ.setdefault("XLA_FLAGS", f"--xla_force_host_platform_device_count={os.cpu_count()}")
+
+import jax  # noqa: E402
 
 jax.config.update("jax_enable_x64", True)
 
@@ -75,7 +81,8 @@ def main(argv=None):
 
     print(
         f"linear calibration ({args.method}, planes='all'), {args.rigs} rigs of 3 x 3 x 200 "
-        f"points, sigma 0.5 px, float64, {jax.devices()[0].platform}"
+        f"points, sigma 0.5 px, float64, {len(jax.devices())} {jax.devices()[0].platform} "
+        "device(s)"
     )
     print(f"{'path':44s} {'rigs/s':>10s} {'ratio':>8s}")
     print(f"{'jaxcal.calibrate_batch (jit, vmap)':44s} {rate_jax:10.0f} {1.0:8.2f}")
@@ -93,6 +100,43 @@ def main(argv=None):
         f"{np.median(fx_err):.2f} px"
     )
     print(f"max |K_jax - K_numpy| over the {n_loop} loop rigs: median {np.median(agree):.2e} px")
+    devices_side_by_side(points, mask, args.method, args.repeats)
+
+
+def devices_side_by_side(points, mask, method, repeats):
+    """`calibrate_batch` on one device and on every device, interleaved; medians, the ratio,
+    CPU time over wall time (≈ the cores it got) and the load average."""
+    devices = jax.devices()
+    cases = {1: devices[:1], len(devices): devices}
+    if len(cases) == 1:
+        print(f"one device ({devices[0].platform}): set {os.environ.get('XLA_FLAGS')!r}")
+        return
+    out = {
+        n: jaxcal.calibrate_batch(points, mask, method=method, devices=d) for n, d in cases.items()
+    }
+    same = all(
+        np.array_equal(np.asarray(a), np.asarray(b))
+        for a, b in zip(jax.tree.leaves(out[1]), jax.tree.leaves(out[len(devices)]), strict=True)
+    )
+    wall, cpu = {n: [] for n in cases}, {n: [] for n in cases}
+    load = os.getloadavg()[0]
+    for _ in range(repeats):
+        for n, d in cases.items():
+            t, c = time.perf_counter(), time.process_time()
+            jax.block_until_ready(jaxcal.calibrate_batch(points, mask, method=method, devices=d))
+            wall[n].append(time.perf_counter() - t)
+            cpu[n].append((time.process_time() - c) / wall[n][-1])
+    n_rigs = points.shape[0]
+    for n in cases:
+        print(
+            f"{n} device(s): {n_rigs / np.median(wall[n]):8.0f} rigs/s (median of {repeats}, "
+            f"interleaved), CPU/wall {np.median(cpu[n]):.2f}"
+        )
+    ratio = np.median(wall[1]) / np.median(wall[len(devices)])
+    print(
+        f"{len(devices)} devices / 1 device: {ratio:.2f}x; bit-identical: {same}; load average "
+        f"{load:.1f} before, {os.getloadavg()[0]:.1f} after, on {os.cpu_count()} cores"
+    )
 
 
 if __name__ == "__main__":

@@ -12,10 +12,15 @@ against the truth (the data reduction must lose nothing).
 """
 
 import argparse
+import os
 import pathlib
 import sys
 
-import jax
+# Every core a JAX device (the batches spread over them) unless XLA_FLAGS is set: before
+# `import jaxcal`, which starts JAX.
+os.environ.setdefault("XLA_FLAGS", f"--xla_force_host_platform_device_count={os.cpu_count()}")
+
+import jax  # noqa: E402
 
 jax.config.update("jax_enable_x64", True)
 

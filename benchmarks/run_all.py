@@ -120,6 +120,9 @@ def main(argv=None):
     parser.add_argument("--quick", action="store_true", help="small rig counts (smoke run)")
     parser.add_argument("--out", type=pathlib.Path, default=HERE / "RESULTS.md")
     args = parser.parse_args(argv)
+    # Every core a JAX device, here and (inherited) in every benchmark's process, unless
+    # XLA_FLAGS is set: the batches spread over the devices.
+    os.environ.setdefault("XLA_FLAGS", f"--xla_force_host_platform_device_count={os.cpu_count()}")
 
     t_start = time.perf_counter()
     load = os.getloadavg()[0] if hasattr(os, "getloadavg") else float("nan")

@@ -29,6 +29,8 @@ from ._cameras import calibrate_cameras_rig as calibrate_cameras_rig
 from ._images import CalibrationRun as CalibrationRun
 from ._images import calibrate_images as calibrate_images
 from ._images import locate_images as locate_images
+from ._rig_images import RigRun as RigRun
+from ._rig_images import calibrate_rig_images as calibrate_rig_images
 from ._status import Status as Status
 from .geometry import centre_from_conic as centre_from_conic
 from .geometry import cone_from_conic as cone_from_conic
@@ -56,10 +58,12 @@ from .photos import RigCamera as RigCamera
 from .photos import detect_spheres as detect_spheres
 from .photos import load_camera as load_camera
 from .photos import load_rig as load_rig
+from .photos import read_frames as read_frames
 from .photos import save_camera as save_camera
 from .photos import save_rig as save_rig
 from .photos import sphere_centre as sphere_centre
 from .photos import write_report as write_report
+from .photos.rig_report import write_rig_report as write_rig_report
 from .refine import CramerRao as CramerRao
 from .refine import crlb as crlb
 

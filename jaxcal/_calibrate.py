@@ -16,17 +16,19 @@ import jax
 import jax.numpy as jnp
 from jaxtyping import Array, Bool, Float, Int
 
+from ._devices import map_rigs
 from ._inputs import (
     as_points,
     check_extras,
     check_options,
+    duplicate_message,
     poor_fit_message,
     raise_for_status,
     undetermined_message,
 )
 from ._linear import intrinsics_from_omega, linear_constraints, omega_basis, solve_omega
 from ._prepare import generic_camera, prepare_sphere_images, rig_frame
-from ._quality import POOR_FIT_THRESHOLD, fit_excess, per_image_ellipse_ssr
+from ._quality import POOR_FIT_THRESHOLD, fit_excess, misfit_scale, per_image_ellipse_ssr
 from ._status import SPHERE_FAULTS, Status
 from .geometry.conic import normalize_conic, sampson_distance, similarity
 from .geometry.distortion import to_pixels
@@ -71,7 +73,8 @@ class Calibration(eqx.Module):
     std: dict[str, Float[Array, " *B"]]
     """1-σ standard deviations of the estimated parameters among "fx", "fy", "skew", "u0",
     "v0", "k1", "k2" (pixels; k1, k2 dimensionless), from σ̂² (JᵀJ)⁻¹ with σ̂² from the
-    residuals; empty without refinement."""
+    residuals, widened by the sphere images' misfit beyond the point noise
+    (`jaxcal._quality.misfit_scale`); empty without refinement."""
     cov: Float[Array, "*B n n"]
     """Their covariance, in that order; `(0, 0)` without refinement."""
     fit_excess: Float[Array, "*B V S"]
@@ -220,6 +223,11 @@ def calibrate_rig(
     poor = excess > POOR_FIT_THRESHOLD
     status = jnp.where(poor, Status.POOR_FIT, status)
     rig_status = jnp.where(jnp.any(poor), Status.POOR_FIT, rig_status)
+    if refine:
+        # Outline errors shared by an image's points (shading, blur, a dark limb) are not in
+        # σ̂² (JᵀJ)⁻¹: widen it by the images' misfit beyond the point noise (the Birge ratio).
+        cov = cov * misfit_scale(excess, checked, cov.shape[-1])
+        std = {name: jnp.sqrt(cov[i, i]) for i, name in enumerate(std)}
     return Calibration(
         K=K,
         dist=dist,
@@ -354,6 +362,8 @@ def calibrate(
     A `Calibration` whose `status` is `Status.OK`, or `Status.UNDETERMINED` (with a warning
     naming the parameter) when the data do not determine a focal length, or `Status.POOR_FIT`
     (with a warning naming the view and sphere image) when a contour does not fit the model.
+    A sphere image equal to an earlier one is left out with a warning (`Status.DUPLICATE` in
+    `sphere_status`).
 
     **Raises:**
 
@@ -377,6 +387,9 @@ def calibrate(
     )
     raise_for_status(cal, planes)
     cal = eqx.tree_at(lambda c: c.status, cal, Status(int(cal.status)))
+    duplicate = duplicate_message(cal)
+    if duplicate is not None:
+        warnings.warn(duplicate, stacklevel=2)
     if cal.status == Status.POOR_FIT:
         warnings.warn(poor_fit_message(cal), stacklevel=2)
     undetermined = cal.status == Status.POOR_FIT and bool(is_undetermined(cal.K, cal.std))
@@ -402,6 +415,7 @@ def calibrate_batch(
     distortion: bool = False,
     constraints: Sequence[str] = (),
     chunk: int | None = CHUNK,
+    devices: Sequence[jax.Device] | None = None,
 ) -> Calibration:
     """Calibrate `B` rigs at once: `calibrate` mapped over a leading rig axis, jitted.
 
@@ -414,8 +428,15 @@ def calibrate_batch(
     one compiled `vmap` of that size. XLA vectorises reductions and small matrix products
     differently for different batch sizes (last bits), so a fixed chunk is what makes every
     rig's result bit-identical whatever the batch size and whatever the other rigs, a batch of
-    one included, and compiles once per rig shape. `chunk=None`: one `vmap` over the whole
-    batch (results then agree across batch sizes to rounding only).
+    one included. `chunk=None`: one `vmap` over each device's share of the batch (results then
+    agree across batch sizes to rounding only).
+
+    The rig axis is spread over `devices` (default every local device: `jax.local_devices()`;
+    on a CPU run with `XLA_FLAGS=--xla_force_host_platform_device_count=N` for N devices): the
+    batch is padded to a multiple of devices × `chunk`, placed with
+    `NamedSharding(Mesh(devices, ("rigs",)), P("rigs"))`, and every device runs its chunks in a
+    compiled `shard_map` (calls of 8 chunks per device, then of one: two compilations per
+    rig shape). Results are bit-identical to one device.
     """
     constraints = check_options(method, planes, constraints)
     pts, m = as_points(points, mask, batch=True)
@@ -430,26 +451,17 @@ def calibrate_batch(
         distortion=distortion,
     )
     axes = (pp_axis, r_axis, k_axis)
-    n_rigs = pts.shape[0]
-    if chunk is None or n_rigs == 0:
+    if pts.shape[0] == 0:
         return _calibrate_many(pts, m, pp, r, k, axes, **options)
-    n_chunks = -(-n_rigs // chunk)
-    pad = n_chunks * chunk - n_rigs
+    extras = {"principal_point": pp, "radii": r, "K": k}
+    per_rig = {"points": pts, "mask": m}
+    per_rig |= {name: x for (name, x), a in zip(extras.items(), axes, strict=True) if a == 0}
+    shared = {name: x for name, x in extras.items() if name not in per_rig}
+    return map_rigs(_batch_rig, per_rig, shared, options, chunk=chunk, devices=devices)
 
-    def padded(x, axis):
-        if x is None or axis is None or pad == 0:
-            return x
-        return jnp.concatenate([x, jnp.repeat(x[-1:], pad, axis=0)])
 
-    per_rig = [padded(x, a) for x, a in ((pts, 0), (m, 0), (pp, pp_axis), (r, r_axis), (k, k_axis))]
-    parts = []
-    for i in range(n_chunks):
-        sl = slice(i * chunk, (i + 1) * chunk)
-        args = [
-            x if x is None or a is None else x[sl]
-            for x, a in zip(per_rig, (0, 0) + axes, strict=True)
-        ]
-        parts.append(_calibrate_many(*args, axes, **options))
-    if len(parts) == 1:
-        return jax.tree.map(lambda x: x[:n_rigs], parts[0])
-    return jax.tree.map(lambda *xs: jnp.concatenate(xs)[:n_rigs], *parts)
+def _batch_rig(per_rig, shared, **options):
+    """`calibrate_rig` of one rig of `calibrate_batch` (its per-rig and shared arguments)."""
+    args = shared | per_rig
+    extras = (args[name] for name in ("principal_point", "radii", "K"))
+    return calibrate_rig(args["points"], args["mask"], *extras, **options)

@@ -27,6 +27,7 @@ Scale is fixed by the radii: a sphere image gives its centre's distance in radiu
 
 import functools
 import warnings
+from collections.abc import Sequence
 from typing import NamedTuple
 
 import equinox as eqx
@@ -36,8 +37,10 @@ import numpy as np
 from jaxtyping import Array, Bool, Float, Int
 
 from ._calibrate import Calibration, calibrate_rig
+from ._devices import map_rigs
 from ._inputs import as_points, check_options, raise_for_status
 from ._prepare import generic_camera
+from ._quality import POOR_FIT_THRESHOLD, fit_excess, sphere_ssr
 from ._status import Status
 from .geometry.ellipse import fit_ellipse_geometric
 from .geometry.pose import camera_centres, rigid_fit
@@ -48,11 +51,21 @@ from .refine.refine import (
     Layout,
     init_distortion,
     is_undetermined,
+    point_geometry,
+    point_residuals,
 )
 
 POSE_NAMES = ("rx", "ry", "rz", "tx", "ty", "tz")
 """Pose parameters in `RigCalibration.std` / `cov`: a rotation vector (radians, the left
 increment `R = exp([ω]×) R̂` in the camera's frame) and the translation (world units)."""
+
+PER_POINT_STEPS = 4
+"""The per-point joint stage (with distortion) may take this many times `max_steps`. On small
+rigs (6 positions × 100 points) its Gauss–Newton convergence is linear and slow, since the
+focal lengths and k1, k2 are only weakly separated, and optimistix's Cauchy test asks every
+residual to change by less than ~1e-7 px: measured 1 of 4 such rigs at the 100-step limit
+(with values within 1 σ), the same rig's statistics stage converging in 226 steps. A step costs
+little (per-image blocks), and converged rigs stop early."""
 
 _POOR_FIT = tuple(s for s in Status if s.name == "POOR_FIT")
 
@@ -89,11 +102,20 @@ class RigCalibration(eqx.Module):
     sphere centres seen by both it and camera 0, or camera 0 itself failed) and
     `DEGENERATE_CONFIGURATION` (those centres are collinear or coincide), as in `pose_status`;
     then the joint refinement's (`NOT_CONVERGED`: step limit, non-finite values or
-    undistortion that failed; `UNDETERMINED`: a focal length's relative σ above 5 %). A camera
+    undistortion that failed; `UNDETERMINED`: a focal length's relative σ above 5 %;
+    `POOR_FIT`: one of its images' `fit_excess` above `POOR_FIT_THRESHOLD`, where it was
+    otherwise `OK` or `UNDETERMINED`). A camera
     that failed before the joint refinement keeps its single-camera K and the rigid-fit pose
     (identity where the fit failed) and is left out of the joint problem."""
     rms_px: Float[Array, "*B C"]
     """RMS pixel distance of every camera's used contour points to the predicted sphere images."""
+    fit_excess: Float[Array, "*B C V S"]
+    """The quality statistic of every camera's sphere images under the joint model, as
+    `Calibration.fit_excess` (`jaxcal._quality`): the image's squared residual to its sphere
+    image under the camera's joint K (and k1, k2), pose and the world centre, minus that to
+    its own ellipse fit, over the image's σ̂²; ≈ χ²₂ for a true sphere image. Above
+    `POOR_FIT_THRESHOLD` the camera is `POOR_FIT`. 0 for images not used and without the joint
+    refinement."""
     std: dict[str, Float[Array, "*B C"]]
     """1-σ standard deviations per camera of the estimated intrinsics (`"fx"`, …, `"k2"`) and the
     pose (`POSE_NAMES`; zero for camera 0), from σ̂² (JᵀJ)⁻¹ of the joint problem."""
@@ -253,6 +275,24 @@ def _rig_start(points, mask, radii, *, method, refine, refine_single, single_dis
     return _Start(single, R0, t0, pose_status, status, posed, X0, data, first)
 
 
+def _joint_fit_excess(K, dist, R, t, X, data: JointData, distortion: bool):
+    """`(C, M)` `fit_excess` of every used image under the joint model: Sampson distances to
+    the sphere image of its world centre (through k1, k2 with `distortion`) against its own
+    ellipse fit (`data.fits`)."""
+    q = (jnp.einsum("cij,mj->cmi", R, X) + t[:, None, :]) / data.radius[None, :, None]
+    use = data.weight > 0
+    if distortion:
+        geometry = jax.vmap(jax.vmap(point_geometry, in_axes=(0, None, None)))(data.points, K, dist)
+        r = jax.vmap(jax.vmap(point_residuals))(q, geometry, data.weight)
+        ssr = jnp.sum(jnp.where(use, r * r, 0.0), axis=-1)
+    else:
+        one = jax.vmap(sphere_ssr, in_axes=(0, 0, 0, None))
+        ssr = jax.vmap(one)(q, data.points, use, K)
+    count = jnp.sum(use, axis=-1).astype(ssr.dtype)
+    excess = fit_excess(ssr, data.fits.ssr_px, count)
+    return jnp.where(data.usable, excess, 0.0)
+
+
 def _rig_finish(start: _Start, *, distortion, refine, max_steps) -> RigCalibration:
     single, R0, t0, pose_status, status, posed, X0, data, first = start
     n_cameras, m = data.usable.shape
@@ -282,7 +322,7 @@ def _rig_finish(start: _Start, *, distortion, refine, max_steps) -> RigCalibrati
             dist1, _ = jax.vmap(init_distortion)(data.points, data.weight, data.usable, K1)
             dist1 = jnp.where(jnp.isfinite(dist1), dist1, 0.0)
             data = data._replace(K0=K1, dist0=dist1, R0=R1, t0=t1, X0=X1)
-            result = refine_joint(data, layout, max_steps=max_steps)
+            result = refine_joint(data, layout, max_steps=PER_POINT_STEPS * max_steps)
         else:
             result = first._replace(cov=first.sigma2 * joint_covariance(first.y, data, layout))
         finite = (
@@ -306,6 +346,11 @@ def _rig_finish(start: _Start, *, distortion, refine, max_steps) -> RigCalibrati
         camera_std = {n: jnp.sqrt(cov[:, i, i]) for i, n in enumerate(layout.estimated)}
         undetermined = jax.vmap(is_undetermined)(K, camera_std)
         status = jnp.where((status == Status.OK) & undetermined, Status.UNDETERMINED, status)
+        excess = _joint_fit_excess(K, dist, R, t, X.reshape(-1, 3), data, distortion)
+        excess = jnp.where(ok[:, None], excess, 0.0).reshape(n_cameras, n_views, n_spheres)
+        poor = jnp.any(excess > POOR_FIT_THRESHOLD, axis=(1, 2))
+        fitted = (status == Status.OK) | (status == Status.UNDETERMINED)
+        status = jnp.where(fitted & poor, Status.POOR_FIT, status)
         converged, steps = result.converged, result.steps
     else:
         K, dist, R, t = single.K, single.dist, R0, t0
@@ -313,6 +358,7 @@ def _rig_finish(start: _Start, *, distortion, refine, max_steps) -> RigCalibrati
         centres = centres.reshape(n_views, n_spheres, 3)
         cov = jnp.zeros((n_cameras, len(names), len(names)), dtype)
         rms = single.rms_px
+        excess = jnp.zeros((n_cameras, n_views, n_spheres), dtype)
         converged, steps = jnp.array(True), jnp.array(0)
     std = {name: jnp.sqrt(jnp.maximum(cov[:, i, i], 0.0)) for i, name in enumerate(names)}
     return RigCalibration(
@@ -323,6 +369,7 @@ def _rig_finish(start: _Start, *, distortion, refine, max_steps) -> RigCalibrati
         centres=centres,
         status=status,
         rms_px=rms,
+        fit_excess=excess,
         std=std,
         cov=cov,
         single=single,
@@ -483,17 +530,22 @@ def calibrate_cameras(
     - `refine_single`: refine every camera alone before posing it (`calibrate(refine=True)`),
       for comparison: the joint refinement reaches the same minimum from the linear starts, and
       the single refinements double the compile time.
-    - `max_steps`: Levenberg–Marquardt steps of the joint refinement.
+    - `max_steps`: Levenberg–Marquardt steps of the joint refinement (of each stage; the
+      per-point stage with distortion `PER_POINT_STEPS` times as many).
 
     **Returns:**
 
-    A `RigCalibration`; `status[c]` is `Status.OK` or, with a warning, `Status.UNDETERMINED`.
+    A `RigCalibration`; `status[c]` is `Status.OK` or, with a warning, `Status.UNDETERMINED`,
+    `Status.POOR_FIT` (naming camera, view and sphere of every flagged image) or, for a camera
+    other than 0 that cannot be posed (fewer than 3 non-collinear sphere centres seen by both
+    it and camera 0), `TOO_FEW_SPHERES` / `DEGENERATE_CONFIGURATION`: that camera is named and
+    left out, the others are calibrated.
 
     **Raises:**
 
     `ValueError` naming the camera and the cause for malformed input and any other failure
-    (the camera's own calibration, or its pose: fewer than 3 non-collinear sphere centres seen
-    by both it and camera 0).
+    (a camera's own calibration; camera 0's, which defines the world frame; the joint
+    refinement's step limit; no camera but camera 0 posed).
     """
     pts, m, r, _ = _check(points, mask, radii, method, batch=False)
     rig = _one(
@@ -507,8 +559,9 @@ def calibrate_cameras(
         max_steps=max_steps,
     )
     statuses = [Status(int(s)) for s in np.asarray(rig.status)]
+    unposed = []
     for c, s in enumerate(statuses):
-        if s in (Status.OK, Status.UNDETERMINED):
+        if s in (Status.OK, Status.UNDETERMINED, Status.POOR_FIT):
             continue
         single = jax.tree_util.tree_map(lambda a, c=c: a[c], rig.single)
         if Status(int(single.status)) not in _USABLE_SINGLE:
@@ -523,21 +576,65 @@ def calibrate_cameras(
             )
         used = np.isin(np.asarray(rig.single.sphere_status), _IMAGE_USED)
         seen = int(np.sum(used[c] & used[0]))
-        if c and Status(int(rig.status[0])) not in (Status.OK, Status.UNDETERMINED):
+        if c and Status(int(rig.status[0])) not in _CALIBRATED:
             cause = "camera 0, which defines the world frame, failed"
         elif s == Status.TOO_FEW_SPHERES:
             cause = f"only {seen} sphere centre(s) seen by both it and camera 0; the pose needs 3"
         else:
             cause = "the sphere centres it shares with camera 0 are collinear"
-        raise ValueError(f"camera {c}: {s.name}: {cause}")
-    if Status.UNDETERMINED in statuses:
-        bad = [c for c, s in enumerate(statuses) if s == Status.UNDETERMINED]
+        unposed.append(f"camera {c}: {s.name}: {cause}")
+    calibrated = [c for c, s in enumerate(statuses) if c and s in _CALIBRATED]
+    if unposed and (statuses[0] not in _CALIBRATED or not calibrated):
+        raise ValueError("; ".join(unposed))
+    if unposed:
         warnings.warn(
-            f"UNDETERMINED: the focal length of camera(s) {bad} has a relative standard "
-            f"deviation above {100 * UNDETERMINED_RELATIVE_STD:.0f} %",
+            "; ".join(unposed) + f"; it was left out (cameras {calibrated} are calibrated "
+            "with camera 0; its K is its own calibration's, its pose the identity or the "
+            "rigid fit's)",
             stacklevel=2,
         )
+    undetermined = [
+        c
+        for c, s in enumerate(statuses)
+        if s == Status.UNDETERMINED
+        or (s == Status.POOR_FIT and bool(is_undetermined(rig.K[c], _camera_std(rig, c))))
+    ]
+    if undetermined:
+        warnings.warn(
+            f"UNDETERMINED: the focal length of camera(s) {undetermined} has a relative "
+            f"standard deviation above {100 * UNDETERMINED_RELATIVE_STD:.0f} %",
+            stacklevel=2,
+        )
+    if Status.POOR_FIT in statuses:
+        warnings.warn(_poor_fit_message(rig), stacklevel=2)
     return rig
+
+
+_CALIBRATED = (Status.OK, Status.UNDETERMINED, Status.POOR_FIT)
+"""Camera statuses of `calibrate_cameras` that return values without raising."""
+
+
+def _camera_std(rig: RigCalibration, c: int) -> dict:
+    return {name: value[c] for name, value in rig.std.items()}
+
+
+def _poor_fit_message(rig: RigCalibration) -> str:
+    """The eager warning for `POOR_FIT` cameras: every flagged image by camera, view, sphere."""
+    excess = np.asarray(rig.fit_excess)
+    flagged = np.argwhere(excess > POOR_FIT_THRESHOLD)
+    images = ", ".join(
+        f"camera {c} view {v} sphere {s} ({excess[c, v, s]:.0f})" for c, v, s in flagged
+    )
+    return (
+        f"POOR_FIT: the contours do not fit the sphere model under the joint calibration: "
+        f"{images} (threshold {POOR_FIT_THRESHOLD:g}, ≈ χ² with 2 degrees of freedom for a true "
+        "sphere image): a contour matched to the wrong sphere or instant, an object that is not "
+        "a sphere, or an occluded contour; the values are returned"
+    )
+
+
+CAMERAS_CHUNK = 4
+"""Rigs per compiled `vmap` of `calibrate_cameras_batch` (its default `chunk`)."""
 
 
 def calibrate_cameras_batch(
@@ -550,19 +647,43 @@ def calibrate_cameras_batch(
     refine_single: bool = False,
     max_steps: int = 100,
     radii: Float[Array, "*B S"],
+    chunk: int | None = CAMERAS_CHUNK,
+    devices: Sequence[jax.Device] | None = None,
 ) -> RigCalibration:
     """`calibrate_cameras` over a leading rig axis, jitted and vmapped. Never raises for a bad
     rig (statuses per camera); malformed arguments raise `ValueError`. `radii` shared `(S,)` or
-    per rig `(B, S)`."""
+    per rig `(B, S)`.
+
+    As in `calibrate_batch`, the rigs run in chunks of `chunk` (padded with copies of the last
+    rig) spread over `devices` (default every local device) along a 1-D mesh `("rigs",)`, so
+    that every rig's result is bit-identical whatever the batch and the number of devices;
+    `chunk=None`: one `vmap` over each device's share."""
     pts, m, r, axis = _check(points, mask, radii, method, batch=True)
-    return _many(
-        pts,
-        m,
-        r,
-        axis,
+    if chunk is not None and (not isinstance(chunk, int) or chunk < 1):
+        raise ValueError(f"chunk must be a positive int or None, got {chunk!r}")
+    options = dict(
         method=method,
         distortion=distortion,
         refine=refine,
         refine_single=refine_single,
         max_steps=max_steps,
     )
+    if pts.shape[0] == 0:
+        return _many(pts, m, r, axis, **options)
+    per_rig = {"points": pts, "mask": m} | ({"radii": r} if axis == 0 else {})
+    shared = {} if axis == 0 else {"radii": r}
+    start = map_rigs(
+        _batch_start, per_rig, shared, _start_options(**options), chunk=chunk, devices=devices
+    )
+    finish = _finish_options(options)
+    return map_rigs(_batch_finish, start, {}, finish, chunk=chunk, devices=devices)
+
+
+def _batch_start(per_rig, shared, **options):
+    args = shared | per_rig
+    return _rig_start(args["points"], args["mask"], args["radii"], **options)
+
+
+def _batch_finish(start, shared, **options):
+    del shared
+    return _rig_finish(start, **options)

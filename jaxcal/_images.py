@@ -12,7 +12,7 @@ import numpy as np
 from ._calibrate import calibrate
 from ._status import Status
 from .photos.camera_file import Camera
-from .photos.frames import detect_images, stack_contours
+from .photos.frames import detect_frames, stack_contours
 from .photos.locate import sphere_centres
 
 MIN_SPHERE_IMAGES = 3
@@ -39,6 +39,11 @@ class CalibrationRun(NamedTuple):
     """`(V, S, N)` bool, the mask of the final calibration (poor fits left out)."""
     image_size: tuple
     """`(width, height)` in pixels."""
+    names: list | None = None
+    """The name of every view: its path, or `video.mp4#k` for frame `k` of a video."""
+    left_out: dict | None = None
+    """`{(v, s): reason}` for the detected outlines left out of the calibration (poor fits),
+    for `write_report(left_out=...)`."""
 
 
 def calibrate_images(
@@ -53,6 +58,8 @@ def calibrate_images(
     detect_options=None,
     drop_poor_fits=True,
     log=None,
+    every=1,
+    frames=None,
 ) -> CalibrationRun:
     """Detect the spheres in the images of one camera and calibrate it.
 
@@ -62,7 +69,11 @@ def calibrate_images(
 
     **Arguments:**
 
-    - `paths`: image files of one camera, all of one size.
+    - `paths`: image files and video files of one camera, all of one size. Every kept frame
+      of a video is a view named `video.mp4#k`; frames with no sphere are skipped (their
+      count told through `log`). An image identical to an earlier one is used once.
+    - `every`, `frames`: which frames of each video to keep (`jaxcal.read_frames`): every
+      `every`-th of frames `A ≤ k < B` for `frames=(A, B)` or `"A:B"`.
     - `radius`: the spheres' radius (the centres come out in its units).
     - `method`, `constraints`, `principal_point`, `distortion`, `refine`: as for `calibrate`.
     - `detect_options`: passed to `detect_spheres` (`max_spheres`, `min_radius`, ...).
@@ -71,16 +82,18 @@ def calibrate_images(
 
     **Returns:** a `CalibrationRun`.
 
-    **Raises:** `OSError` for an unreadable image; `ValueError` for images of different sizes,
-    an image with no sphere, fewer than `MIN_SPHERE_IMAGES` sphere images, and every failure
-    of `calibrate`.
+    **Raises:** `OSError` for an unreadable image or video; `ValueError` for images of
+    different sizes, a still image with no sphere, a bad frame range, fewer than
+    `MIN_SPHERE_IMAGES` sphere images, and every failure of `calibrate`.
     """
     log = log or (lambda message: None)
     paths = [str(p) for p in paths]
-    images, contours, size = detect_images(paths, **(detect_options or {}))
-    for path, found in zip(paths, contours, strict=True):
-        log(f"{path}: {len(found)} sphere(s)")
-    empty = [p for p, found in zip(paths, contours, strict=True) if not found]
+    detected = detect_frames(paths, every=every, frames=frames, log=log, **(detect_options or {}))
+    names, images, contours, size = detected[:4]
+    for path, found in zip(names, contours, strict=True):
+        if "#" not in path or len(names) <= 20:
+            log(f"{path}: {len(found)} sphere(s)")
+    empty = [p for p, found in zip(names, contours, strict=True) if not found]
     if empty:
         raise ValueError(
             f"no sphere found in {', '.join(empty)}; remove the image or check the detection "
@@ -89,7 +102,7 @@ def calibrate_images(
     total = sum(len(found) for found in contours)
     if total < MIN_SPHERE_IMAGES:
         raise ValueError(
-            f"only {total} sphere image(s) in {len(paths)} image(s); calibration needs at least "
+            f"only {total} sphere image(s) in {len(names)} image(s); calibration needs at least "
             f"{MIN_SPHERE_IMAGES} in total over all images (each sphere image's support plane "
             "needs two others; 3 planes fix the 5 unknowns of K)"
         )
@@ -100,7 +113,7 @@ def calibrate_images(
         if not (-0.5 <= u <= w - 0.5 and -0.5 <= v <= h - 0.5):
             raise ValueError(f"principal point {u:g},{v:g} lies outside the {w} x {h} px image")
     log(
-        f"calibrating from {total} sphere images in {len(paths)} image(s), method {method}"
+        f"calibrating from {total} sphere images in {len(names)} image(s), method {method}"
         + (", refining" if refine else "")
         + (" with distortion" if distortion else "")
         + (" (compiling takes a while the first time)" if refine else "")
@@ -120,6 +133,7 @@ def calibrate_images(
             return calibrate(points, used, **options), caught
 
     used = mask.copy()
+    left_out = {}
     cal, caught = run(used)
     poor = getattr(Status, "POOR_FIT", None)
     # Left out one at a time, the worst first: one wrong outline can spoil K enough that good
@@ -132,41 +146,53 @@ def calibrate_images(
             break
         v, s = np.unravel_index(np.argmax(np.where(flagged, excess, -np.inf)), flagged.shape)
         log(
-            f"leaving out sphere {s} of {paths[v]}: its outline does not fit the calibrated "
+            f"leaving out sphere {s} of {names[v]}: its outline does not fit the calibrated "
             f"sphere model (excess {excess[v, s]:.0f}); recalibrating"
         )
         used[v, s] = False
+        left_out[int(v), int(s)] = f"POOR_FIT (excess {excess[v, s]:.0f})"
         cal, caught = run(used)
     for w in caught:
         warnings.warn_explicit(w.message, w.category, w.filename, w.lineno)
-    return CalibrationRun(cal, images, contours, points, mask, used, size)
+    return CalibrationRun(cal, images, contours, points, mask, used, size, names, left_out)
 
 
-def locate_images(paths, camera: Camera, radius=1.0, *, detect_options=None, log=None):
+def locate_images(
+    paths, camera: Camera, radius=1.0, *, detect_options=None, log=None, every=1, frames=None
+):
     """Detect the spheres in images of a calibrated camera and locate their centres.
 
     **Arguments:**
 
-    - `paths`: image files of the camera, of its `image_size`.
+    - `paths`: image files and video files of the camera, of its `image_size`; every kept
+      frame of a video is an image named `video.mp4#k` (frames with no sphere skipped, their
+      count told through `log`).
+    - `every`, `frames`: which frames of each video to keep, as for `calibrate_images`.
     - `camera`: the calibrated `Camera` (K and distortion).
     - `radius`: the spheres' radius; the centres come out in its units.
     - `detect_options`: passed to `detect_spheres`; `log`: as for `calibrate_images`.
 
-    **Returns:** for each image `{"image": path, "centres": [[x, y, z], ...]}` in the camera
-    frame (x right, y down, z forward), the spheres left to right; empty where none was found.
+    **Returns:** for each image (and kept video frame with a sphere) `{"image": name,
+    "centres": [[x, y, z], ...]}` in the camera frame (x right, y down, z forward), the spheres
+    left to right; empty for a still image where none was found.
 
     **Raises:** `OSError` for an unreadable image; `ValueError` for an image of another size
     than the camera's, or a distortion that is not invertible at some outline points.
     """
     log = log or (lambda message: None)
     paths = [str(p) for p in paths]
-    _, contours, _ = detect_images(
+    detected = detect_frames(
         paths,
         description="locating spheres",
         same_size=False,
         expected_size=tuple(camera.image_size),
+        every=every,
+        frames=frames,
+        log=log,
+        drop_duplicates=False,
         **(detect_options or {}),
     )
+    paths, contours = detected.names, detected.contours
     dist = camera.dist if np.any(camera.dist != 0) else None
     results = []
     for path, found in zip(paths, contours, strict=True):

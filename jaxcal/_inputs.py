@@ -37,9 +37,10 @@ def as_extra(value, name, shape, dtype, batch_size):
     if value is None:
         return None, None
     try:
-        arr = jnp.asarray(value, dtype)
-    except (TypeError, ValueError) as error:
+        arr = real_array(value, name, stacklevel=5)
+    except TypeError as error:
         raise ValueError(f"{name} must be a real array of shape {shape}, got {value!r}") from error
+    arr = arr.astype(dtype)
     if arr.shape == shape:
         return arr, None
     if batch_size is not None and arr.shape == (batch_size, *shape):
@@ -64,13 +65,55 @@ def check_extras(pts, principal_point, radii, K, batch: bool):
     return pp, r, k
 
 
+HALF_PRECISION = ("float16", "bfloat16")
+"""Input dtypes converted to float32 (with a warning): JAX's linear algebra has no half-precision
+kernels, and half precision rounds a coordinate of 1000 px to 0.5 px (bfloat16: 4 px)."""
+
+
+def real_array(value, name: str, *, stacklevel: int = 3):
+    """`value` as a real floating array (eager dtype checks, for every array a user passes).
+
+    float32 and float64 are kept; integers become the default float (float64 under
+    `jax_enable_x64`, else float32); float16 and bfloat16 become float32 with a warning (their
+    rounding already in the values); bool, complex, strings and objects raise `ValueError`
+    naming the dtype and the remedy.
+    """
+    if isinstance(value, jax.Array):
+        arr = value
+    else:
+        try:
+            arr = np.asarray(value)
+        except (TypeError, ValueError) as error:  # ragged nested sequences
+            raise ValueError(f"{name} must be a real array, got {type(value).__name__}") from error
+    dtype = np.dtype(arr.dtype)
+    if dtype.name in HALF_PRECISION:
+        warnings.warn(
+            f"{name} of dtype {dtype.name} are converted to float32: half precision has no "
+            "linear algebra kernels in JAX and has already rounded the values (1000 px to "
+            "0.5 px in float16, to 4 px in bfloat16); pass float32 or float64",
+            stacklevel=stacklevel,
+        )
+        return jnp.asarray(arr, jnp.float32)
+    if jnp.issubdtype(dtype, jnp.floating):
+        return jnp.asarray(arr)
+    if jnp.issubdtype(dtype, jnp.integer):
+        return jnp.asarray(arr, jnp.result_type(float))
+    kind = {"b": "bool", "c": "complex", "O": "object", "U": "string", "S": "bytes"}
+    remedy = "np.real(...) first if the imaginary part is zero" if dtype.kind == "c" else ""
+    raise ValueError(
+        f"{name} must be a real array (floating or integer), got dtype {dtype.name} "
+        f"({kind.get(dtype.kind, 'not a number')}): pass float32 or float64 values"
+        + (f" ({remedy})" if remedy else "")
+    )
+
+
 def as_points(points, mask, batch: bool):
-    """Validate shapes and dtypes; returns float arrays and a bool mask."""
-    arr = np.asarray(points) if not isinstance(points, jax.Array) else points
+    """Validate shapes and dtypes; returns float arrays and a bool mask (`real_array` for
+    the dtypes)."""
+    original = points.dtype if isinstance(points, (jax.Array, np.ndarray)) else None
+    arr = real_array(points, "points", stacklevel=4)
     want = "(B, V, S, N, 2)" if batch else "(V, S, N, 2)"
     ndim = 5 if batch else 4
-    if not (jnp.issubdtype(arr.dtype, jnp.floating) or jnp.issubdtype(arr.dtype, jnp.integer)):
-        raise ValueError(f"points must be a real array, got dtype {arr.dtype}")
     if arr.ndim != ndim or arr.shape[-1] != 2:
         hint = " (one view? use points[None])" if not batch and arr.ndim == 3 else ""
         raise ValueError(f"points must have shape {want}, got {tuple(arr.shape)}{hint}")
@@ -79,15 +122,12 @@ def as_points(points, mask, batch: bool):
             f"points must have at least one view, sphere image and point: shape {want}, got "
             f"{tuple(arr.shape)}"
         )
-    if arr.dtype == np.float64 and not jax.config.jax_enable_x64:
+    if original == np.float64 and not jax.config.jax_enable_x64:
         warnings.warn(
             "float64 points are computed in float32 because JAX's x64 mode is off; call "
             "jax.config.update('jax_enable_x64', True) first for full precision",
             stacklevel=3,
         )
-    if not jnp.issubdtype(arr.dtype, jnp.floating):
-        arr = arr.astype(jnp.result_type(float))
-    arr = jnp.asarray(arr)
     if mask is None:
         m = jnp.ones(arr.shape[:-1], bool)
     else:
@@ -158,6 +198,19 @@ def poor_fit_message(cal) -> str:
         f"(threshold {POOR_FIT_THRESHOLD:g}, ≈ χ² with 2 degrees of freedom for a true sphere "
         "image). A contour matched to the wrong sphere, an object that is not a sphere, or an "
         "occluded contour; the values are returned but should not be trusted."
+    )
+
+
+def duplicate_message(cal) -> str | None:
+    """The warning for sphere images left out as DUPLICATE (None when there is none)."""
+    flagged = np.argwhere(np.asarray(cal.sphere_status) == Status.DUPLICATE)
+    if not len(flagged):
+        return None
+    images = ", ".join(f"sphere image {s} of view {v}" for v, s in flagged)
+    return (
+        f"DUPLICATE: {images} left out: the same outline as an earlier sphere image (its "
+        "fitted conic is equal to one before it, in view-major order), as when a photo or "
+        "contour is given twice; each outline is used once."
     )
 
 

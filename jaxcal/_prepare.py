@@ -24,6 +24,12 @@ from .geometry.ellipse import (
 MIN_POINTS = 5
 """Valid points a sphere image needs (a conic has 5 degrees of freedom)."""
 
+DUPLICATE_TOLERANCE = 1e-6
+"""Two usable sphere images are one (`Status.DUPLICATE`) when their ellipses' centres differ
+by less than this fraction of the earlier ellipse's size (the geometric mean of its semi-axes)
+and their shape matrices by less than this, relatively (100 ε where the dtype's ε is larger).
+"""
+
 
 def sphere_status(points, mask):
     """Per sphere image: which points are used, and its `Status` before fitting."""
@@ -85,10 +91,42 @@ def generic_camera(
     total = jnp.maximum(jnp.sum(count), 1.0)
     centre = jnp.sum(count[..., None] * centroid, axis=(0, 1)) / total
     centre = centre if principal_point is None else principal_point
-    reach = jnp.max(jnp.where(usable, jnp.sqrt(jnp.sum((centroid - centre) ** 2, -1)), 0.0))
+    offset = jnp.sqrt(jnp.sum((centroid - centre[None, None]) ** 2, -1))
+    reach = jnp.max(jnp.where(usable, offset, 0.0))
     f = jnp.maximum(2 * reach, 1.0)
     zero, one = jnp.zeros_like(f), jnp.ones_like(f)
     return jnp.array([[f, zero, centre[0]], [zero, f, centre[1]], [zero, zero, one]])
+
+
+def _ellipse_shape(conic):
+    """Centre `c` (pixels), size `r` (pixels) and dimensionless shape `r² S` of a conic whose
+    points are `(x − c)ᵀ S (x − c) = 1`."""
+    A, b, f = conic[:2, :2], conic[:2, 2], conic[2, 2]
+    det = A[0, 0] * A[1, 1] - A[0, 1] * A[1, 0]
+    det = jnp.where(det != 0, det, 1.0)
+    inv = jnp.array([[A[1, 1], -A[0, 1]], [-A[1, 0], A[0, 0]]]) / det
+    centre = -inv @ b
+    k = b @ inv @ b - f
+    k = jnp.where(k != 0, k, 1.0)
+    det_s = jnp.abs(det) / (k * k)
+    size = 1.0 / safe_sqrt(safe_sqrt(det_s))
+    return centre, size, (A / k) * size * size
+
+
+def duplicates(conics: Float[Array, "V S 3 3"], usable: Bool[Array, "V S"]) -> Bool[Array, "V S"]:
+    """Usable sphere images whose conic equals that of an earlier usable one (view-major
+    order) within `DUPLICATE_TOLERANCE`: centres and shapes compared relative to the earlier
+    ellipse's size, so that the test does not depend on where in the image it lies."""
+    dtype = conics.dtype
+    tol = jnp.maximum(DUPLICATE_TOLERANCE, 100 * jnp.finfo(dtype).eps).astype(dtype)
+    centre, size, shape = jax.vmap(_ellipse_shape)(conics.reshape(-1, 3, 3))
+    ok = usable.reshape(-1)
+    d_centre = jnp.sqrt(jnp.sum((centre[:, None] - centre[None]) ** 2, -1)) / size[:, None]
+    d_shape = jnp.sqrt(jnp.sum((shape[:, None] - shape[None]) ** 2, (-2, -1)))
+    m = ok.shape[0]
+    earlier = jnp.arange(m)[:, None] < jnp.arange(m)[None, :]  # [i, j]: i before j
+    same = earlier & ok[:, None] & ok[None, :] & (d_centre <= tol) & (d_shape <= tol)
+    return jnp.any(same, axis=0).reshape(usable.shape)
 
 
 class SphereImages(NamedTuple):
@@ -99,7 +137,8 @@ class SphereImages(NamedTuple):
     use: Bool[Array, "V S N"]
     """Used points: valid, finite, and of a usable sphere image."""
     status: Array
-    """`Status` per sphere image (`V S`): OK, ABSENT, or the fault that left it out."""
+    """`Status` per sphere image (`V S`): OK, ABSENT, DUPLICATE, or the fault that left it
+    out."""
     moments: ContourMoments
     """Moments of the used points of every sphere image."""
     conics: Float[Array, "V S 3 3"]
@@ -117,7 +156,8 @@ def prepare_sphere_images(
     `MIN_POINTS` valid points is TOO_FEW_POINTS, a NaN/inf valid point NON_FINITE_INPUT, an
     all-False mask ABSENT, and collinear points or a fit that is no real ellipse (also when
     the ellipse constraint would force one on hyperbola-shaped points, with `strict`)
-    NOT_AN_ELLIPSE. The baselines take `strict=False`: their methods use the direct fit as
+    NOT_AN_ELLIPSE; a usable image whose fit equals an earlier one's (`duplicates`)
+    DUPLICATE. The baselines take `strict=False`: their methods use the direct fit as
     it comes."""
     use, status = sphere_status(points, mask)
     pts = jnp.where(use[..., None], points, 0.0)
@@ -128,6 +168,9 @@ def prepare_sphere_images(
         determined, unconstrained_ellipse = jax.vmap(jax.vmap(conic_fit_checks))(moments)
         ellipse = ellipse & determined & unconstrained_ellipse
     status = jnp.where((status == Status.OK) & ~ellipse, Status.NOT_AN_ELLIPSE, status)
+    # The same outline twice: used once (it adds no information, and equal conics have no
+    # vanishing point).
+    status = jnp.where(duplicates(conics, status == Status.OK), Status.DUPLICATE, status)
     usable = status == Status.OK
     use = use & usable[..., None]
     placeholder = jnp.diag(jnp.array([-1.0, -1.0, 1.0], points.dtype)) / jnp.sqrt(3.0)

@@ -12,7 +12,7 @@ class Status(enum.IntEnum):
     """
 
     OK = 0
-    """Calibrated from every sphere image given."""
+    """Calibrated from every sphere image given (each DUPLICATE image used once)."""
     ABSENT = 1
     """(Sphere images only.) No valid point: the mask is all False. Not a fault."""
     NON_FINITE_INPUT = 2
@@ -48,9 +48,18 @@ class Status(enum.IntEnum):
     sphere, an occluded contour. Per sphere image in `sphere_status` (the image was used); per
     rig when any image is flagged and the rig was otherwise OK or UNDETERMINED (the eager API
     then warns of both). The values are returned."""
+    DUPLICATE = 11
+    """(Sphere images only.) The sphere image is the same as an earlier one (in view-major
+    order): its fitted conic equals that one's within `jaxcal._prepare.DUPLICATE_TOLERANCE`
+    (relative), as when the same photo or outline is given twice. It was left out, so that it
+    is used once: a repeated outline adds no information, would make the standard deviations
+    overconfident, and two equal conics have no vanishing point. Not a fault: the rig's
+    status does not change; the eager API warns naming the view and sphere image."""
 
 
 SPHERE_FAULTS = (Status.NON_FINITE_INPUT, Status.TOO_FEW_POINTS, Status.NOT_AN_ELLIPSE)
+"""Per-image statuses that fail the rig. ABSENT and DUPLICATE leave an image out without a
+fault; POOR_FIT marks a used image."""
 
 
 def status_name(value) -> str:

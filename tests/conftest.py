@@ -27,6 +27,7 @@ SLOWEST_FIRST = (
     "test_sensitivity.py",
     "test_baselines.py",
     "test_hardening.py",
+    "test_studies_run.py",
     "test_cli.py",
     "test_calibrate.py",
 )

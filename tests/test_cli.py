@@ -240,3 +240,72 @@ def test_entry_point():
     assert done.returncode == 1
     assert done.stderr.strip().splitlines()[-1].startswith("jaxcal: error: no-such-image.png")
     assert "Traceback" not in done.stderr and done.stdout == ""
+
+
+@pytest.fixture(scope="module")
+def video(photos):
+    """The four photos as frames of an MJPG video, with a frame without spheres (frame 2) and
+    a repeat of frame 1 (frame 5): the photo set's shape, so nothing compiles again."""
+    directory, paths, centres = photos
+    frames = [cv2.imread(str(p)) for p in paths]
+    (wall,), _ = render_set(K, [[80.0, 0.0, 6.0]], SIZE, seed=5)
+    frames = [frames[0], frames[1], wall, frames[2], frames[3], frames[1]]
+    path = directory / "spheres.avi"
+    writer = cv2.VideoWriter(str(path), cv2.VideoWriter_fourcc(*"MJPG"), 5.0, SIZE)
+    writer.set(cv2.VIDEOWRITER_PROP_QUALITY, 100)
+    for frame in frames:
+        writer.write(frame)
+    writer.release()
+    return path, centres
+
+
+def test_calibrate_a_video(video, tmp_path):
+    path, _ = video
+    report = tmp_path / "report"
+    code, out, err = run(
+        ["calibrate", path, "--max-spheres", "3", "--out", tmp_path / "c.yaml", "--report", report]
+        + ["--every", "1", "--frames", "0:6"]
+    )
+    assert code == 0, err
+    values = _parameters(out)
+    # JPEG frames: looser than the PNGs' 1 % (measured 1.4 %, two outlines left out).
+    assert abs(values["fx"] / K[0, 0] - 1) < 0.03, out
+    assert abs(values["fy"] / K[1, 1] - 1) < 0.03, out
+    assert "4 image(s), " in out
+    assert f"{path}: 1 frame(s) with no sphere skipped" in err
+    assert f"{path}: 1 frame(s) identical to an earlier image left out" in err
+    summary = (report / "summary.txt").read_text()
+    for k in (0, 1, 3, 4):
+        assert f"spheres.avi#{k}: used" in summary
+    assert len(list(report.glob("*spheres.avi_*.png"))) == 4
+
+
+def test_locate_video_frames(video, tmp_path):
+    path, centres = video
+    camera = save_camera(tmp_path / "true.json", Camera(K=K, image_size=SIZE))
+    argv = ["locate", path, "--camera", camera, "--radius", "1", "--json", "--max-spheres", "3"]
+    code, out, err = run([*argv, "--every", "2", "--frames", "1:6"])
+    assert code == 0, err
+    result = json.loads(out)
+    # frames 1, 3, 5: photos 1, 2 and 1 again (locate keeps repeats)
+    assert [entry["image"] for entry in result] == [f"{path}#{k}" for k in (1, 3, 5)]
+    for entry, v in zip(result, (1, 2, 1), strict=True):
+        truth = centres[v][np.argsort(centres[v][:, 0] / centres[v][:, 2])]
+        error = np.linalg.norm(np.array(entry["centres"]) - truth, axis=1)
+        assert np.all(error < 0.01 * np.linalg.norm(truth, axis=1)), entry
+
+
+@pytest.mark.parametrize(
+    "flags, needle",
+    [(["--frames", "5:3"], "bad frame range"), (["--every", "0"], "at least 1")],
+)
+def test_bad_frame_options(photos, flags, needle):
+    _, paths, _ = photos
+    code, _, err = run(["calibrate", paths[0], *flags])
+    assert code == 2 and needle in err and "Traceback" not in err
+
+
+def test_video_that_cannot_be_opened(tmp_path):
+    broken = tmp_path / "broken.mp4"
+    broken.write_bytes(b"not a video" * 20)
+    _fails(["calibrate", broken, "--out", tmp_path / "c.yaml"], "broken.mp4")

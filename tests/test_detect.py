@@ -256,3 +256,36 @@ def test_real_photos_per_camera_pose(real):
     "free global scale leaves 5.3 cm for one rigid motion; see test_real_photos_per_camera_pose"))
 def test_real_photos_acceptance(real):
     assert _kabsch_rms(_centres(real), real[4]) <= 0.03
+
+
+def _disc_scene(shaded_ball=True, seed=0):
+    """A 320 × 240 grey image: a flat painted disc (R 30 at (90, 120)) and a shaded ball
+    (R 30 at (230, 120), brightness ∝ the cosine to a light up-left, plus ambient), both
+    anti-aliased (4 × 4 supersampling) on a plain wall with noise σ 1.5."""
+    s = 4
+    y, x = np.mgrid[0:240 * s, 0:320 * s]
+    x, y = (x + 0.5) / s - 0.5, (y + 0.5) / s - 0.5
+    img = np.full(x.shape, 110.0)
+    disc = (x - 90) ** 2 + (y - 120) ** 2 <= 30**2
+    img[disc] = 190.0
+    u, v = (x - 230) / 30, (y - 120) / 30
+    inside = u * u + v * v <= 1
+    if shaded_ball:
+        nz = np.sqrt(np.clip(1 - u * u - v * v, 0, 1))
+        light = np.array([-0.4, -0.4, 0.82])
+        cos = np.clip(light[0] * u + light[1] * v + light[2] * nz, 0, 1)
+        img[inside] = (30 + 190 * cos)[inside]
+    img = img.reshape(240, s, 320, s).mean(axis=(1, 3))
+    img += np.random.default_rng(seed).normal(0, 1.5, img.shape)
+    return np.clip(np.round(img), 0, 255).astype(np.uint8)
+
+
+def test_flat_disc_is_not_a_sphere():
+    """A flat painted disc (a perfect circle with sharp edges but a uniform interior) is not
+    taken for a sphere; the shaded ball beside it is found, its centre within 0.3 px."""
+    found = jaxcal.detect_spheres(_disc_scene())
+    assert len(found) == 1, [np.mean(f, axis=0) for f in found]
+    fit = _ellipse(jaxcal.fit_conic(jnp.asarray(found[0])))
+    assert np.hypot(fit[0] - 230, fit[1] - 120) < 0.3 and abs(np.sqrt(fit[2] * fit[3]) - 30) < 0.5
+    # The shading cue can be switched off: then the disc is found too.
+    assert len(jaxcal.detect_spheres(_disc_scene(), min_shading=0.0)) == 2

@@ -1,9 +1,11 @@
-"""Every experiment notebook runs top to bottom (reduced settings: JAXCAL_NOTEBOOK_QUICK=1).
+"""The experiment notebooks: the committed `.ipynb` match their `.py` sources, and every
+source runs top to bottom at reduced settings (JAXCAL_NOTEBOOK_QUICK=1) and draws its figures.
 
-The notebooks assert their own claims (e.g. Table 1: jaxcal's rows beat the paper's algorithm,
-exactness at σ = 0), so a notebook whose result went wrong fails here. A persistent compilation
-cache shared by the notebooks' kernels lets later notebooks reuse earlier compilations (the
-estimators run on the same batch shapes).
+The notebooks assert their own claims (e.g. jaxcal's rows beat the paper's algorithm,
+exactness at σ = 0), so a notebook whose result went wrong fails here. A persistent
+compilation cache shared by the notebooks' kernels lets later notebooks reuse earlier
+compilations (the estimators run on the same batch shapes). Each notebook is its own xdist
+group (tests/conftest.py).
 """
 
 import os
@@ -14,11 +16,41 @@ import pytest
 
 nbformat = pytest.importorskip("nbformat")
 nbclient = pytest.importorskip("nbclient")
+jupytext = pytest.importorskip("jupytext")
 pytest.importorskip("matplotlib")
 pytest.importorskip("ipykernel")
 
 ROOT = Path(__file__).resolve().parents[1]
-NOTEBOOKS = sorted(p.name for p in (ROOT / "notebooks").glob("0[1-7]_*.ipynb"))
+NOTEBOOKS = ROOT / "notebooks"
+SOURCES = sorted(p.stem for p in NOTEBOOKS.glob("0[0-9]_*.py"))
+DATA = ROOT.parent / "shared" / "data" / "spherecalib"
+
+
+def code_cells(nb):
+    return [c.source.strip() for c in nb.cells if c.cell_type == "code"]
+
+
+def test_notebooks_found():
+    assert {
+        "01_quickstart",
+        "02_paper_table1",
+        "03_noise",
+        "04_radius_and_views",
+        "05_sensitivity",
+        "06_real_photos",
+        "07_cameras",
+    } <= set(SOURCES)
+    assert {p.stem for p in NOTEBOOKS.glob("0[0-9]_*.ipynb")} == set(SOURCES)
+
+
+@pytest.mark.parametrize("name", SOURCES)
+def test_notebook_matches_source(name):
+    """The committed notebook is the build of its source (`python notebooks/build.py`)."""
+    source = jupytext.read(NOTEBOOKS / f"{name}.py")
+    built = nbformat.read(NOTEBOOKS / f"{name}.ipynb", as_version=4)
+    assert code_cells(built) == code_cells(source), (
+        f"{name}.ipynb differs from {name}.py: run `python notebooks/build.py {name[:2]}`"
+    )
 
 
 @pytest.fixture(scope="module")
@@ -34,35 +66,26 @@ def kernel_env(tmp_path_factory):
     # The tests' cache (tests/conftest.py), shared by the xdist workers' kernels.
     shared = jax.config.jax_compilation_cache_dir
     os.environ.setdefault("JAX_COMPILATION_CACHE_DIR", shared or str(cache))
-    os.environ["MPLBACKEND"] = "Agg"
+    # The inline backend, so that the figures are outputs (Agg would draw nothing).
+    os.environ["MPLBACKEND"] = "module://matplotlib_inline.backend_inline"
     yield
     os.environ.clear()
     os.environ.update(saved)
 
 
-def test_notebooks_found():
-    assert {
-        "01_quickstart.ipynb",
-        "02_paper_table1.ipynb",
-        "03_noise.ipynb",
-        "04_radius_and_views.ipynb",
-        "05_sensitivity.ipynb",
-        "06_real_photos.ipynb",
-    } <= set(NOTEBOOKS)
-
-
-@pytest.mark.parametrize("name", NOTEBOOKS)
+@pytest.mark.parametrize("name", SOURCES)
 def test_notebook_runs(name, kernel_env):
-    path = ROOT / "notebooks" / name
-    nb = nbformat.read(path, as_version=4)
+    nb = jupytext.read(NOTEBOOKS / f"{name}.py")
     client = nbclient.NotebookClient(
-        nb, timeout=600, kernel_name="python3", resources={"metadata": {"path": str(path.parent)}}
+        nb, timeout=600, kernel_name="python3", resources={"metadata": {"path": str(NOTEBOOKS)}}
     )
     client.execute()  # raises CellExecutionError with the failing cell's traceback
-    text = "".join(
-        out.get("text", "")
-        for cell in nb.cells
-        if cell.cell_type == "code"
-        for out in cell.get("outputs", [])
-    )
+    outputs = [out for cell in nb.cells if cell.cell_type == "code" for out in cell.outputs]
+    text = "".join(out.get("text", "") for out in outputs)
     assert "quick settings" in text
+    figures = sum("image/png" in out.get("data", {}) for out in outputs)
+    if name.startswith("06") and not DATA.is_dir():
+        assert "the cells below are skipped" in text
+    else:
+        assert figures > 0, f"{name} drew no figure"
+        assert "Conclusions" in text

@@ -168,3 +168,45 @@ def test_minimal_and_errors(setup, tmp_path):
         jaxcal.write_report(tmp_path, cal, contours=rig.points[:2])
     with pytest.raises(ValueError, match="mask must have shape"):
         jaxcal.write_report(tmp_path, cal, contours=(rig.points, mask[..., :5]))
+
+
+def test_left_out_outlines_say_why(setup, tmp_path, monkeypatch):
+    """Outlines left out are drawn red and labelled with the reason (a status of the
+    calibration, or the caller's reason for one it masked out), in the images and the summary;
+    an outline masked out without a reason is not called ABSENT."""
+    rig, mask, cal = setup
+    status = np.array(cal.sphere_status)
+    status[1, 2] = jaxcal.Status.DUPLICATE
+    status[2, 0] = jaxcal.Status.ABSENT  # left out by the caller, with a reason
+    status[2, 1] = jaxcal.Status.ABSENT  # left out by the caller, no reason given
+    left = eqx.tree_at(lambda c: c.sphere_status, cal, jnp.asarray(status))
+    texts = []
+    put_text = cv2.putText
+
+    def recording(image, text, *args, **kwargs):
+        texts.append(text)
+        return put_text(image, text, *args, **kwargs)
+
+    monkeypatch.setattr(cv2, "putText", recording)
+    jaxcal.write_report(
+        tmp_path,
+        left,
+        images=_images(),
+        image_names=NAMES,
+        contours=(rig.points, mask),
+        left_out={(2, 0): "POOR_FIT (excess 72)"},
+    )
+    summary = (tmp_path / "summary.txt").read_text()
+    assert "sphere 2: DUPLICATE, left out: the same outline as an earlier sphere image" in summary
+    assert "sphere 0: LEFT OUT: POOR_FIT (excess 72)" in summary
+    assert "sphere 1: LEFT OUT (masked out before the calibration)" in summary
+    assert "ABSENT" not in summary
+    counts = "sphere images: 6 of 7 used; outlines left out: 1 DUPLICATE, 1 POOR_FIT, 1 masked"
+    assert counts in summary
+    assert "2 left out: DUPLICATE" in texts and "0 left out: POOR_FIT (excess 72)" in texts
+    assert "1 left out" in texts and not any("ABSENT" in t for t in texts)
+    image = cv2.imread(str(tmp_path / "001_b.png")).astype(int)
+    xy = np.round(np.asarray(rig.points)[1, 2]).astype(int)
+    on = image[xy[:, 1], xy[:, 0]]
+    red = (on[:, 2] > 200) & (on[:, 1] < 60) & (on[:, 0] < 60)
+    assert np.mean(red) > 0.8  # the duplicate's points, in red

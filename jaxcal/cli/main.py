@@ -2,14 +2,16 @@
 
     jaxcal calibrate IMAGES... [--radius R] [--method icp|ovp] [--zero-skew] [--unit-aspect]
                      [--principal-point U,V] [--distortion] [--refine | --no-refine]
-                     [--out camera.yaml] [--report DIR]
-    jaxcal locate IMAGES... --camera camera.yaml --radius R [--json]
+                     [--out camera.yaml] [--report DIR] [--every N] [--frames A:B]
+    jaxcal locate IMAGES... --camera camera.yaml --radius R [--json] [--every N] [--frames A:B]
     jaxcal demo [--out-dir ./jaxcal-demo] [--views 4] [--spheres 3] [--contours] ...
+    jaxcal study CONFIG.toml --out study.zarr [--scheduler tcp://HOST:8786] [--quiet]
 
 `calibrate` detects the spheres in photos of one camera and estimates its intrinsics; `locate`
 gives the sphere centres in the camera frame from a camera file; `demo` renders photos of
 spheres for a known camera and calibrates them (`--contours`: synthetic contours instead of
-photos). Results go to standard output, progress and messages to standard error. User errors
+photos); `study` runs or resumes a Monte-Carlo study into a Zarr store (`jaxcal.studies.run`).
+Results go to standard output, progress and messages to standard error. User errors
 (unreadable images, no spheres, bad data) exit with status 1 and one line on standard error;
 usage errors exit with status 2.
 
@@ -22,6 +24,7 @@ import sys
 import warnings
 from pathlib import Path
 
+from .._devices import default_host_devices
 from .._parameters import parameter_lines
 from .._status import status_name
 from .parser import build_parser
@@ -57,6 +60,10 @@ def _detect_options(args) -> dict:
     return {"max_spheres": args.max_spheres, "min_radius": args.min_radius}
 
 
+def _frame_options(args) -> dict:
+    return {"every": args.every, "frames": args.frames}
+
+
 def _write_outputs(run, names, out, report, metadata) -> None:
     from ..photos.camera_file import Camera, save_camera
     from ..photos.report import write_report
@@ -71,9 +78,10 @@ def _write_outputs(run, names, out, report, metadata) -> None:
             report,
             run.calibration,
             images=run.images,
-            image_names=[Path(n).name for n in names],
+            image_names=[Path(n).name for n in (run.names or names)],
             contours=(run.points, run.mask),
             camera=camera,
+            left_out=run.left_out,
         )
         _say(f"wrote the report to {report}")
 
@@ -100,12 +108,13 @@ def _calibrate(args) -> int:
         refine=args.refine,
         detect_options=_detect_options(args),
         drop_poor_fits=args.drop_poor_fits,
+        **_frame_options(args),
     )
     print(_sphere_count_line(run))
     _print_parameters(run.calibration, args.distortion)
     metadata = {
         "method": args.method,
-        "images": len(args.images),
+        "images": len(run.images),
         "constraints": ",".join(constraints) or "none",
         "radius": float(args.radius),
     }
@@ -120,7 +129,12 @@ def _locate(args) -> int:
     camera = load_camera(args.camera)
     try:
         results = locate_images(
-            args.images, camera, args.radius, detect_options=_detect_options(args), log=_say
+            args.images,
+            camera,
+            args.radius,
+            detect_options=_detect_options(args),
+            log=_say,
+            **_frame_options(args),
         )
     except ValueError as error:
         raise ValueError(str(error).replace("the camera", f"the camera {args.camera}")) from None
@@ -233,13 +247,76 @@ def _demo(args) -> int:
     return _demo_photos(args)
 
 
-_COMMANDS = {"calibrate": _calibrate, "locate": _locate, "demo": _demo}
+def _study(args) -> int:
+    from ..studies.runner import run, summary_path
+
+    client = None
+    try:
+        if args.scheduler:
+            from dask.distributed import Client
+
+            client = Client(args.scheduler)
+        summary = run(args.config, args.out, client=client, progress=not args.quiet)
+    except ImportError as error:
+        _say(f"jaxcal: error: {error}")
+        return 1
+    finally:
+        if client is not None:
+            client.close()
+    for point in summary["grid"]:
+        values = ", ".join(f"{k} = {v}" for k, v in point["values"].items()) or "all rigs"
+        ok = point["status"].get("OK", 0)
+        rms = ", ".join(
+            f"{name} {e['rms']:.4g}" for name, e in point["errors"].items() if e["rms"] is not None
+        )
+        print(f"{values}: {ok} of {point['n_rigs']} OK; RMS error {rms or '-'}")
+    _say(f"{summary['n_rigs']} rigs in {args.out}; summary in {summary_path(args.out)}")
+    return 0
+
+
+def _calibrate_rig(args) -> int:
+    from .._rig_images import calibrate_rig_images
+    from ..photos.rig_file import save_rig
+    from ..photos.rig_report import rig_lines, write_rig_report
+
+    run = calibrate_rig_images(
+        args.sources,
+        radius=args.radius,
+        names=args.names,
+        distortion=args.distortion,
+        principal_point=args.principal_point,
+        cameras=args.camera,
+        every=args.every,
+        method=args.method,
+        detect_options=_detect_options(args),
+        log=_say,
+    )
+    for line in rig_lines(run):
+        print(line)
+    path = save_rig(args.out, run.rig, format=args.format)
+    _say(f"wrote the rig to {path}")
+    if args.report is not None:
+        write_rig_report(args.report, run)
+        _say(f"wrote the report to {args.report}")
+    return 0
+
+
+_COMMANDS = {
+    "calibrate": _calibrate,
+    "locate": _locate,
+    "demo": _demo,
+    "study": _study,
+    "calibrate-rig": _calibrate_rig,
+}
 
 
 def main(argv=None) -> int:
     """Run the `jaxcal` command with `argv` (default `sys.argv[1:]`); returns the exit status:
     0 on success, 1 for a user error (one line on standard error), 2 for a usage error."""
     args = build_parser().parse_args(argv)
+    # Every CPU core a JAX device (batches spread over them), unless XLA_FLAGS is set or JAX
+    # has started already (then it cannot change).
+    default_host_devices()
     _enable_x64()
     try:
         with warnings.catch_warnings(record=True) as caught:

@@ -72,6 +72,26 @@ _COMMANDS = {
         "(images/), the camera file (camera.yaml) and the report (report/) into --out-dir. "
         "--contours calibrates synthetic contour points instead of photos.",
     ),
+    "study": (
+        "run or resume a Monte-Carlo study of synthetic rigs into a Zarr store",
+        "Generate the synthetic rigs of a study configuration (TOML: [study] rigs, seed, "
+        "chunk; [rig] keyword arguments of jaxcal.synth.random_rig, a list making a grid; "
+        "[calibrate] keyword arguments of jaxcal.calibrate_batch), calibrate them chunk by "
+        "chunk and write every rig's result to a Zarr store, here or on a Dask cluster. Run "
+        "again with the same arguments, it resumes where it stopped. The summary (error "
+        "statistics per grid point) is written beside the store (study.zarr: "
+        "study_summary.json). Needs "
+        'the studies extra: pip install "jaxcal[studies]".',
+    ),
+    "calibrate-rig": (
+        "calibrate several synchronised cameras from videos or photos of moving balls",
+        "Detect the balls in the frames of every camera (one video file, image folder or glob "
+        "per camera; frame k of every camera is the same instant), identify each ball across "
+        "cameras, and estimate every camera's K (and k1, k2 with --distortion) and its pose "
+        "relative to the first camera (the world frame) in a joint refinement; print each "
+        "camera's parameters with their 1-sigma and write the rig file. A camera that cannot "
+        "be posed (fewer than 3 balls seen with the first camera) is reported and left out.",
+    ),
 }
 """Each sub-command's one-line help and its description."""
 
@@ -98,6 +118,40 @@ def _add_detection(parser) -> None:
     )
 
 
+def _frame_range(text: str) -> str:
+    from ..photos.frames import frame_range
+
+    try:
+        frame_range(text)
+    except ValueError as error:
+        raise argparse.ArgumentTypeError(str(error)) from None
+    return text
+
+
+_IMAGES = (
+    "image files (any format OpenCV reads) and video files (.mp4, .avi, .mov, .mkv, ...: every "
+    "kept frame is an image, named video.mp4#k; frames with no sphere skipped)"
+)
+
+
+def _add_frames(parser) -> None:
+    """`--every N` and `--frames A:B`, which frames of the videos to use."""
+    parser.add_argument(
+        "--every",
+        type=_count,
+        default=1,
+        metavar="N",
+        help="use every N-th frame of each video (default 1: all)",
+    )
+    parser.add_argument(
+        "--frames",
+        type=_frame_range,
+        default=None,
+        metavar="A:B",
+        help="use frames A <= k < B of each video only (A: or :B for open ends; default all)",
+    )
+
+
 def build_parser() -> argparse.ArgumentParser:
     """The argument parser of the `jaxcal` command (one sub-command per task)."""
     parser = argparse.ArgumentParser(
@@ -109,14 +163,14 @@ def build_parser() -> argparse.ArgumentParser:
     _add_calibrate(commands)
     _add_locate(commands)
     _add_demo(commands)
+    _add_study(commands)
+    _add_calibrate_rig(commands)
     return parser
 
 
 def _add_calibrate(commands) -> None:
     cal = _command(commands, "calibrate")
-    cal.add_argument(
-        "images", nargs="+", metavar="IMAGES", help="image files (any format OpenCV reads)"
-    )
+    cal.add_argument("images", nargs="+", metavar="IMAGES", help=_IMAGES)
     _add_radius(cal, "for the sphere centres in the report (in its units; default 1)", 1.0)
     cal.add_argument(
         "--method",
@@ -174,11 +228,14 @@ def _add_calibrate(commands) -> None:
         "recalibrate (at most half of them; default: on)",
     )
     _add_detection(cal)
+    _add_frames(cal)
 
 
 def _add_locate(commands) -> None:
     loc = _command(commands, "locate")
-    loc.add_argument("images", nargs="+", metavar="IMAGES", help="image files")
+    loc.add_argument(
+        "images", nargs="+", metavar="IMAGES", help="image files and video files (as calibrate)"
+    )
     loc.add_argument(
         "--camera",
         type=Path,
@@ -193,6 +250,7 @@ def _add_locate(commands) -> None:
         help='JSON on standard output: a list of {"image", "centres": [[x, y, z], ...]}',
     )
     _add_detection(loc)
+    _add_frames(loc)
 
 
 def _add_demo(commands) -> None:
@@ -250,3 +308,92 @@ def _add_demo(commands) -> None:
         default=0.5,
         help="--contours: pixel noise sigma in pixels (default 0.5)",
     )
+
+
+def _add_study(commands) -> None:
+    study = _command(commands, "study")
+    study.add_argument("config", type=Path, metavar="CONFIG", help="study configuration (TOML)")
+    study.add_argument(
+        "--out",
+        type=Path,
+        required=True,
+        metavar="STORE",
+        help="the Zarr store (a directory, e.g. study.zarr): created, or resumed if it holds "
+        "this study",
+    )
+    study.add_argument(
+        "--scheduler",
+        default=None,
+        metavar="ADDRESS",
+        help="a Dask scheduler's address, e.g. tcp://HOST:8786: one task per chunk on its "
+        "workers, which must reach STORE (default: this process)",
+    )
+    study.add_argument("--quiet", action="store_true", help="no progress bar")
+
+
+def _camera_or_none(text: str) -> Path | None:
+    return None if text.lower() == "none" else Path(text)
+
+
+def _names(text: str) -> list[str]:
+    names = [n.strip() for n in text.split(",")]
+    if not all(names):
+        raise argparse.ArgumentTypeError(f"expected comma-separated names, got {text!r}")
+    return names
+
+
+def _add_calibrate_rig(commands) -> None:
+    rig = _command(commands, "calibrate-rig")
+    _add_radius(rig, "the unit of the poses (e.g. in metres)", None)
+    sources = "per camera a video file, a folder of images or a quoted glob, in camera order "
+    rig.add_argument("sources", nargs="+", metavar="CAM", help=sources + "(the first: world)")
+    paths = (
+        ("--out", Path("rig.toml"), "FILE", "rig file to write; the extension gives the format: "
+         ".toml anipose/Pose2Sim, .yaml/.yml OpenCV FileStorage, .json, a folder COLMAP "
+         "(default rig.toml)"),
+        ("--report", None, "DIR", "write a report into DIR: summary.txt, the rig in 3-D, "
+         "residuals per camera, frames with the fitted outlines"),
+    )  # fmt: skip
+    for flag, default, metavar, text in paths:
+        rig.add_argument(flag, type=Path, default=default, metavar=metavar, help=text)
+    rig.add_argument(
+        "--format",
+        choices=["toml", "yaml", "json", "colmap"],
+        default=None,
+        help="rig file format (default: from the --out suffix)",
+    )
+    rig.add_argument(
+        "--distortion", action="store_true", help="estimate every camera's radial k1, k2"
+    )
+    rig.add_argument(
+        "--principal-point",
+        type=_principal_point,
+        action="append",
+        default=None,
+        metavar="U,V",
+        help="known principal point per camera (repeatable; not supported by the joint "
+        "refinement yet)",
+    )
+    rig.add_argument(
+        "--camera",
+        type=_camera_or_none,
+        action="append",
+        default=None,
+        metavar="FILE",
+        help="camera file fixing a camera's intrinsics, or 'none', per camera (repeatable; "
+        "not supported by the joint refinement yet)",
+    )
+    rig.add_argument(
+        "--every", type=_count, default=1, metavar="N", help="use every N-th frame (default 1)"
+    )
+    rig.add_argument(
+        "--names",
+        type=_names,
+        default=None,
+        metavar="A,B,...",
+        help="camera names, comma-separated (default: the sources' file names)",
+    )
+    rig.add_argument(
+        "--method", choices=["icp", "ovp"], default="icp", help="linear start (default icp)"
+    )
+    _add_detection(rig)

@@ -14,6 +14,7 @@ from typing import NamedTuple
 
 import jax
 import jax.numpy as jnp
+import numpy as np
 from jaxtyping import Array, Bool, Float
 
 from .algebra import (
@@ -141,7 +142,7 @@ def fit_ellipse_geometric(
     )
 
 
-_FITZGIBBON = jnp.array([[0.0, 0.0, 2.0], [0.0, -1.0, 0.0], [2.0, 0.0, 0.0]])
+_FITZGIBBON = np.array([[0.0, 0.0, 2.0], [0.0, -1.0, 0.0], [2.0, 0.0, 0.0]])
 
 
 class ContourMoments(NamedTuple):

@@ -1,5 +1,5 @@
 """From photos to measurements: sphere outlines in images, sphere centres from a calibrated
-camera, camera files, reports, and reading images.
+camera, camera files, reports, and reading images and video frames.
 
 Pixels follow OpenCV (x right, y down, origin at the centre of the top-left pixel).
 """
@@ -8,7 +8,9 @@ from .camera_file import Camera as Camera
 from .camera_file import load_camera as load_camera
 from .camera_file import save_camera as save_camera
 from .detect import detect_spheres as detect_spheres
+from .frames import detect_frames as detect_frames
 from .frames import detect_images as detect_images
+from .frames import read_frames as read_frames
 from .frames import read_image as read_image
 from .frames import stack_contours as stack_contours
 from .locate import padded_length as padded_length

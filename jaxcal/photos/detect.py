@@ -17,8 +17,9 @@ NumPy and OpenCV, not jitted: one image at a time, about 0.6 s of CPU for 1280 �
    of occluders, shadows and highlights are off the ellipse or misaligned with its normal and
    are dropped as outliers.
 5. **Verification**: a sphere is kept if enough of its outline (`min_coverage`) is supported
-   within `inlier_px`, with a small robust residual, and it is not a cast shadow on a textured
-   surface (inside a shadow the texture goes on; inside a ball it does not). Of two verified
+   within `inlier_px`, with a small robust residual, its interior is shaded (not a flat
+   painted disc), and it is not a cast shadow on a textured surface (inside a shadow the
+   texture goes on; inside a ball, once the smooth shading is removed, it does not). Of two verified
    outlines of one sphere the outer is kept: the silhouette is the outermost contour, an inner
    one runs partly along an occluder's edge, a shadow terminator or a print ring.
 6. **Edge-profile correction**: the gradient maximum of a smoothed image is pulled toward the
@@ -455,7 +456,7 @@ def _fit_candidate(grads, circle, threshold, rng, params):
     if C is None or support < params["min_coverage"] * n * 0.5:
         return None
     e = _conic_to_ellipse(C)
-    if e is None or not _plausible(e, params):
+    if e is None or not _plausible(e, params, slack=0.8):
         return None
     out = _refine(grads, e, threshold, params)
     if out is None:
@@ -472,7 +473,7 @@ def _fit_candidate(grads, circle, threshold, rng, params):
         return ok, inlier, coverage
 
     ok, inlier, coverage = verified(e, pts, w, noise)
-    if not ok or _cast_shadow(grads, e):
+    if not ok or _not_a_ball(grads, e, params["min_shading"]):
         return None
     if params["profile"]:
         out = _profile_correct(grads, e, pts, w, params)
@@ -519,43 +520,85 @@ def _profile_correct(grads, e, pts, w, params):
     return e, pts, w, noise
 
 
-def _cast_shadow(grads, e):
+def _ring_texture(grads, e, lo, hi):
+    """Texture and brightness in the ring `lo`–`hi` (fractions of the axes) of ellipse `e`:
+    `(texture, brightness)` in grey levels, or None if under 100 samples lie in the image.
+
+    The channel-mean brightness at 5 × 360 samples, less a cubic in the position (the smooth
+    shading of a ball or the illumination of a wall), fitted twice (the second time without
+    the samples beyond 2.5 × the median residual: an occluder or a highlight). Texture is
+    the 30th percentile of the absolute residuals, so that an occluder over part of the
+    ring does not count as texture.
+    """
+    t = np.linspace(0, 2 * np.pi, 360, endpoint=False)
+    h, w = grads.raw[0].shape
+    q = np.concatenate([_ellipse_points(np.r_[e[:2], f * e[2:4], e[4]], t)[0]
+                        for f in np.linspace(lo, hi, 5)])  # fmt: skip
+    q = q[(q[:, 0] >= 0) & (q[:, 0] <= w - 1) & (q[:, 1] >= 0) & (q[:, 1] <= h - 1)]
+    if len(q) < 100:
+        return None
+    b = grads.values(q).mean(axis=-1)
+    x, y = (q[:, 0] - e[0]) / e[2], (q[:, 1] - e[1]) / e[2]
+    A = np.stack([np.ones_like(x), x, y, x * x, x * y, y * y, x**3, x * x * y, x * y * y,
+                  y**3], -1)  # fmt: skip
+    keep = np.ones(len(b), bool)
+    for _ in range(2):
+        c = np.linalg.lstsq(A[keep], b[keep], rcond=None)[0]
+        res = np.abs(b - A @ c)
+        keep = res < 2.5 * np.median(res)
+    fit = A @ c
+    shading = float(np.percentile(fit, 95) - np.percentile(fit, 5))
+    return float(np.percentile(res, 30)), float(np.median(b)), shading
+
+
+def _not_a_ball(grads, e, min_shading):
+    """Whether the verified outline `e` is a cast shadow (`_cast_shadow`) or a flat painted
+    disc: a ball's brightness varies over its image with the shading (the smooth model of
+    `_ring_texture` inside the outline spans at least 15 % of its median brightness on the
+    generated and rendered balls tried, dark ones included), a disc's is uniform (under 2 %).
+    Discs whose smooth brightness spans less than `min_shading` × the median are rejected."""
+    inner = _ring_texture(grads, e, 0.55, 0.85)
+    if inner is None:
+        return False
+    if inner[2] < min_shading * max(inner[1], 1.0):
+        return True
+    return _cast_shadow(grads, e, inner)
+
+
+def _cast_shadow(grads, e, inner=None):
     """Whether the outline `e` looks like a cast shadow on a textured surface rather than a
     sphere: inside it the surface's texture goes on, only darker.
 
-    Relative texture is the median gradient magnitude over the median brightness, in a ring
-    inside the outline (0.55–0.85 of the axes) and one outside it (1.15–1.45). A sphere's
-    shading varies over its radius, so inside a ball it is far below that of a textured
-    background (a ratio of 0.3–0.65 on the photos and renders tried), while a shadow keeps the
-    texture, scaled down with the light, so its relative texture is as high as outside, or
-    higher (1.1–2.4 tried). A shadow is declared only where both rings are clearly textured
-    (median gradients above 2.5 × what the pixel noise alone gives), so a printed ball on a
-    plain wall, or a plain ball on a plain wall, is never rejected by this test.
+    Texture (`_ring_texture`) is measured after removing a smooth shading model, in a ring
+    inside the outline (0.55–0.85 of the axes) and one outside it (1.15–1.45): a ball's
+    shading, however steep (a dark or JPEG-compressed ball), leaves only pixel noise there
+    (0.4–1.1 grey levels on the renders tried), while a shadow keeps the wall's texture,
+    scaled down with the light (2.3–2.8 on a brick wall). A shadow is declared where the
+    outside ring is textured (above the pixel noise σ and 1 grey level), the inside one above
+    0.5 σ and 1 grey level, the inside is darker (median under 0.8 × outside's: a textured
+    ball on a dark wall is not a shadow), and the relative texture (texture / brightness)
+    inside is at least 0.8 × that outside; a ball on a plain wall, or a plain ball on a
+    textured wall, is never rejected by this test.
     """
-    t = np.linspace(0, 2 * np.pi, 360, endpoint=False)
-    rel, med = [], []
-    for lo, hi in ((0.55, 0.85), (1.15, 1.45)):
-        q = np.concatenate([_ellipse_points(np.r_[e[:2], f * e[2:4], e[4]], t)[0]
-                            for f in np.linspace(lo, hi, 5)])  # fmt: skip
-        h, w = grads.raw[0].shape
-        q = q[(q[:, 0] >= 0) & (q[:, 0] <= w - 1) & (q[:, 1] >= 0) & (q[:, 1] <= h - 1)]
-        if len(q) < 100:
-            return False
-        zero = np.zeros_like(q)
-        _, g2 = grads.along(q, zero)
-        bright = grads.values(q).mean(axis=-1)
-        med.append(np.median(np.sqrt(g2)))
-        rel.append(med[-1] / max(np.median(bright), 1.0))
-    textured = min(med) > 2.5 * grads.noise_gradient
-    return bool(textured and rel[0] >= 0.8 * rel[1])
+    if inner is None:
+        inner = _ring_texture(grads, e, 0.55, 0.85)
+    outer = _ring_texture(grads, e, 1.15, 1.45)
+    if inner is None or outer is None:
+        return False
+    (t_in, b_in, _), (t_out, b_out, _) = inner, outer
+    textured = t_out > max(grads.noise, 1.0) and t_in > max(0.5 * grads.noise, 1.0)
+    darker = b_in < 0.8 * b_out  # a shadow is darker than the lit surface around it
+    return bool(textured and darker and t_in / max(b_in, 1.0) >= 0.8 * t_out / max(b_out, 1.0))
 
 
-def _plausible(e, params):
+def _plausible(e, params, slack=1.0):
+    """Whether ellipse `e` is within the radius and aspect limits; `slack` < 1 widens the
+    radius limits (for the rough RANSAC ellipse, which refinement moves by pixels)."""
     a, b = e[2], e[3]
     return (
         np.all(np.isfinite(e))
-        and b >= params["min_radius"]
-        and a <= params["max_radius"]
+        and b >= slack * params["min_radius"]
+        and a <= params["max_radius"] / slack
         and a / b <= params["max_aspect"]
     )
 
@@ -640,6 +683,8 @@ def detect_spheres(
     min_contrast=None,
     seed=0,
     outermost=0.4,
+    proposals=40,
+    min_shading=0.05,
 ):
     """Find spheres in an image and return their silhouette outlines as sub-pixel points.
 
@@ -660,7 +705,18 @@ def detect_spheres(
     - `max_spread_px`: largest accepted robust residual (1.4826 × MAD) of the kept points.
     - `min_contrast`: smallest edge strength considered, in grey levels per pixel of 255; None
       for 6 × the gradient noise estimated from the image (Immerkær), at least 1.
-    - `seed`: seed of the RANSAC sampler (the result is deterministic).
+    - `seed`: seed of the RANSAC sampler (the result is deterministic; each proposal draws
+      from its own stream seeded by `seed` and its index).
+    - `outermost`: in the sub-pixel iterations, prefer the outermost aligned maximum on a
+      normal that is at least this fraction of the strongest one (a Fresnel rim or a print
+      ring gives a second, inner maximum); 0 takes the strongest. Default 0.4.
+    - `proposals`: Hough circles tried per radius band and accumulator (best voted first),
+      default 40. Raise it for crowds of many similar balls on a busy background; each
+      proposal that is not a sphere costs a few milliseconds.
+    - `min_shading`: a flat painted disc is rejected if the smooth brightness model inside
+      its outline spans less than this fraction of its median brightness (balls: ≥ 0.15 on
+      the generated and rendered scenes tried, flat discs ≤ 0.02). Default 0.05; 0 turns the
+      test off (e.g. for a uniformly lit, matte, self-luminous target).
 
     **Returns:**
 
@@ -685,7 +741,8 @@ def detect_spheres(
         "inlier_px": float(inlier_px),
         "max_spread_px": float(max_spread_px),
         "trials": 300,
-        "proposals": 8,
+        "proposals": int(proposals),
+        "min_shading": float(min_shading),
         "iterations": 6,
         "spacing": 1.0,
         "max_normals": 2048,
@@ -696,6 +753,7 @@ def detect_spheres(
     gray = img if img.ndim == 2 else img @ np.array([0.299, 0.587, 0.114], np.float32)
     grads = _Gradients(img, params["sigma"])
     noise = _noise_level(gray)
+    grads.noise = noise
     # Median gradient magnitude from pixel noise alone (Rayleigh median 1.18 σ per direction,
     # summed over the channels).
     grads.noise_gradient = 1.18 * noise * grads.gain * np.sqrt(img.shape[2] if img.ndim == 3 else 1)
@@ -703,13 +761,19 @@ def detect_spheres(
         threshold = max(1.0, 6.0 * noise * grads.gain * np.sqrt(1 if img.ndim == 2 else 3))
     else:
         threshold = float(min_contrast)
-    rng = np.random.default_rng(seed)
     found = []
+    tried = []
     for circle in _proposals(gray, params):
+        if any(np.array_equal(circle, c) for c in tried):
+            continue  # the same circle from both accumulators
+        tried.append(circle)
         if any(np.hypot(circle[0] - f["ellipse"][0], circle[1] - f["ellipse"][1])
                < 0.2 * circle[2] and abs(circle[2] - np.sqrt(f["ellipse"][2] * f["ellipse"][3]))
                < 0.1 * circle[2] for f in found):  # fmt: skip
             continue  # a proposal of a sphere already found
+        # Each proposal draws from its own stream, so that a sphere's fit does not depend on
+        # how many proposals came before it.
+        rng = np.random.default_rng([seed, len(tried)])
         fit = _fit_candidate(grads, circle, threshold, rng, params)
         if fit is None:
             continue

@@ -7,8 +7,9 @@ plot of the contour residuals, written to one folder.
   status, and each image used or left out with the status of each sphere image in it, its
   ellipse-fit RMS and its centre;
 - `image_<v>.png` (or `<v>_<name>.png`) for every image given: the contour points (green when
-  used, red when the sphere image was left out) and the fitted ellipse (`Calibration.conics`,
-  yellow) drawn by OpenCV;
+  used, red when the sphere image was left out, labelled "left out" with the reason:
+  DUPLICATE, NOT_AN_ELLIPSE, ..., or the caller's, e.g. a POOR_FIT excess) and the fitted
+  ellipse (`Calibration.conics`, yellow) drawn by OpenCV;
 - `residuals.png` when contours are given and matplotlib is installed (an optional
   dependency): the signed Sampson distance (pixels, + inside) of every used contour point to
   its sphere image's fitted ellipse, against the point's angle around that ellipse (eccentric
@@ -45,6 +46,7 @@ def write_report(
     image_names: Sequence[str] | None = None,
     contours=None,
     camera=None,
+    left_out=None,
 ) -> list[Path]:
     """Write a calibration report into `directory` (created if needed; files overwritten).
 
@@ -59,6 +61,10 @@ def write_report(
     - `contours`: the contours given to `calibrate`: `(points, mask)` with points
       `(V, S, N, 2)` in pixels and mask `(V, S, N)` bool (or None), or the points alone.
     - `camera`: a `Camera`, for the image size in the summary.
+    - `left_out`: `{(v, s): reason}` for outlines in `contours` that the caller left out of
+      the calibration (masked out, so ABSENT in `sphere_status`), e.g. `CalibrationRun.
+      left_out`; an outline left out without a reason is said to be left out before the
+      calibration.
 
     **Returns:** the paths written, `summary.txt` first.
 
@@ -77,6 +83,7 @@ def write_report(
     if images is not None and len(images) != n_views:
         raise ValueError(f"images: expected {n_views} (one per view), got {len(images)}")
     points, valid = _contours(contours, n_views, n_spheres)
+    labels = _labels(calibration, sphere_status, valid, left_out or {})
     conics = np.asarray(calibration.conics, dtype=np.float64)
     ellipses = np.asarray(_ellipses(conics), dtype=np.float64)
     residuals = None
@@ -90,7 +97,7 @@ def write_report(
     for v, image in enumerate(images if images is not None else ()):
         if image is None:
             continue
-        canvas = _draw(image, v, points, valid, sphere_status, ellipses)
+        canvas = _draw(image, v, points, valid, sphere_status, ellipses, labels)
         path = directory / _png_name(v, names[v], image_names is not None)
         if not _imwrite(path, canvas):
             raise ValueError(f"{path}: could not write the image")
@@ -104,7 +111,7 @@ def write_report(
             written.append(directory / "residuals.png")
             plot_note = "residuals.png"
     summary = directory / "summary.txt"
-    text = _summary(calibration, sphere_status, names, residuals, camera, images, plot_note)
+    text = _summary(calibration, sphere_status, names, residuals, camera, images, plot_note, labels)
     summary.write_text(text, encoding="utf-8")
     return [summary, *written]
 
@@ -178,7 +185,43 @@ def _as_bgr(image) -> np.ndarray:
     return img.copy()
 
 
-def _draw(image, v, points, valid, sphere_status, ellipses) -> np.ndarray:
+_CAUSES = {
+    Status.NON_FINITE_INPUT: "NaN or inf among its points",
+    Status.TOO_FEW_POINTS: "too few points",
+    Status.NOT_AN_ELLIPSE: "its points determine no ellipse",
+    Status.DUPLICATE: "the same outline as an earlier sphere image, used once",
+}
+
+
+def _labels(calibration, sphere_status, valid, left_out):
+    """Per sphere image `(short, long, dropped)`: the drawn label, the summary's words and
+    whether a given outline was left out; `(None, "ABSENT", False)` where nothing was given."""
+    excess = np.asarray(getattr(calibration, "fit_excess", np.zeros(sphere_status.shape)))
+    out = np.empty(sphere_status.shape, dtype=object)
+    for v, s in np.ndindex(sphere_status.shape):
+        st = int(sphere_status[v, s])
+        name = status_name(st)
+        given = valid is not None and bool(valid[v, s].any())
+        if st == Status.OK:
+            out[v, s] = ("", "OK", False)
+        elif st == getattr(Status, "POOR_FIT", -1):
+            why = f"POOR_FIT (used; excess {float(excess[v, s]):.0f})"
+            out[v, s] = (f"POOR_FIT {float(excess[v, s]):.0f}", why, False)
+        elif st == Status.ABSENT and (v, s) in left_out:
+            why = str(left_out[v, s])
+            out[v, s] = (f"left out: {why}", f"LEFT OUT: {why}", True)
+        elif st == Status.ABSENT and given:
+            out[v, s] = ("left out", "LEFT OUT (masked out before the calibration)", True)
+        elif st == Status.ABSENT:
+            out[v, s] = (None, "ABSENT", False)
+        else:
+            cause = _CAUSES.get(st, "")
+            text = f"{name}, left out" + (f": {cause}" if cause else "")
+            out[v, s] = (f"left out: {name}", text, True)
+    return out
+
+
+def _draw(image, v, points, valid, sphere_status, ellipses, labels) -> np.ndarray:
     """The image with view `v`'s contour points, fitted ellipses and sphere numbers drawn."""
     import cv2
 
@@ -211,7 +254,7 @@ def _draw(image, v, points, valid, sphere_status, ellipses) -> np.ndarray:
             cv2.polylines(canvas, [curve], True, _ELLIPSE, thick, cv2.LINE_AA, shift)
             label_at = np.array([cx, cy])
         if label_at is not None and np.all(np.isfinite(label_at)):
-            text = f"{s}" if ok else f"{s} {Status(int(sphere_status[v, s])).name}"
+            text = f"{s} {labels[v, s][0] or ''}".strip()
             org = (int(label_at[0]), int(label_at[1]))
             cv2.putText(
                 canvas,
@@ -229,7 +272,9 @@ def _draw(image, v, points, valid, sphere_status, ellipses) -> np.ndarray:
 def _png_name(v: int, name: str, named: bool) -> str:
     if not named:
         return f"image_{v:03d}.png"
-    stem = re.sub(r"[^A-Za-z0-9_.-]+", "_", Path(name).stem).strip("._") or "image"
+    # A video frame, "clip.mp4#12": keep the video's name and the frame number.
+    stem = name.replace("#", "_") if "#" in name else Path(name).stem
+    stem = re.sub(r"[^A-Za-z0-9_.-]+", "_", stem).strip("._") or "image"
     return f"{v:03d}_{stem}.png"
 
 
@@ -287,7 +332,22 @@ def _parameter_lines(calibration) -> list[str]:
     return parameter_lines(calibration.K, calibration.dist, calibration.std, indent="  ")
 
 
-def _summary(calibration, sphere_status, names, residuals, camera, images, plot_note) -> str:
+def _left_out_counts(labels) -> str:
+    """`"; left out: 2 DUPLICATE, 1 POOR_FIT (excess ...)"`, or "" when nothing was left out."""
+    reasons = {}
+    for short, _, dropped in labels.flat:
+        if dropped:
+            reason = short.removeprefix("left out").removeprefix(": ") or "masked out"
+            reason = reason.split(" (")[0]
+            reasons[reason] = reasons.get(reason, 0) + 1
+    if not reasons:
+        return ""
+    return "; outlines left out: " + ", ".join(f"{n} {r}" for r, n in reasons.items())
+
+
+def _summary(
+    calibration, sphere_status, names, residuals, camera, images, plot_note, labels
+) -> str:
     status = status_name(calibration.status)
     n_views, n_spheres = sphere_status.shape
     ok = sphere_status == Status.OK
@@ -309,15 +369,16 @@ def _summary(calibration, sphere_status, names, residuals, camera, images, plot_
         *_parameter_lines(calibration),
         "",
         f"Images: {int(np.sum(ok.any(axis=1)))} of {n_views} used; sphere images: "
-        f"{int(np.sum(ok))} of {int(np.sum(sphere_status != Status.ABSENT))} used",
+        f"{int(np.sum(ok))} of {int(np.sum(sphere_status != Status.ABSENT))} used"
+        + _left_out_counts(labels),
     ]
     centres = np.asarray(calibration.centres, np.float64)
     for v in range(n_views):
         used = "used" if ok[v].any() else "LEFT OUT (no usable sphere image)"
         lines.append(f"  [{v}] {names[v]}: {used}")
         for s in range(n_spheres):
-            st = Status(int(sphere_status[v, s]))
-            row = f"      sphere {s}: {st.name}"
+            st = int(sphere_status[v, s])
+            row = f"      sphere {s}: {labels[v, s][1]}"
             if residuals is not None and residuals[v, s] is not None:
                 rms = float(np.sqrt(np.mean(residuals[v, s][1] ** 2)))
                 row += f", {residuals[v, s][1].size} points, ellipse-fit rms {rms:.4f} px"

@@ -23,6 +23,7 @@ import optimistix as optx
 from jax.custom_derivatives import SymbolicZero
 from jaxtyping import Array, Bool, Float
 
+from ..geometry.algebra import cho_solve, cholesky_unrolled
 from ..geometry.pose import rotation_from_vector
 from .refine import (
     Layout,
@@ -55,9 +56,115 @@ def _dense_spd_solve(a, b):
     return jsl.cho_solve((chol, True), b / d) / d
 
 
-def _solver(rtol, atol, n_global):
+class _ImageBlocks(_ArrowDenseSchur):
+    """The joint problem's Levenberg–Marquardt step from per-image Jacobian blocks, never the
+    dense Jacobian.
+
+    The damped operator `[J; √λ I]` is probed with `size + 6 + 3` tangents (a colouring of the
+    columns: parameter `i` of every camera at once, coordinate `j` of every centre at once),
+    since no image depends on two cameras or two centres. That yields every image's blocks
+    `(k, size + 6)` and `(k, 3)`, the pins' diagonal and the damping; `JᵀJ` and `Jᵀr` are then
+    sums over images (`_arrow_normal`, `_arrow_gradient`)."""
+
+    n_cameras: int = eqx.field(static=True, default=1)
+    n_images: int = eqx.field(static=True, default=1)
+    n_res: int = eqx.field(static=True, default=1)
+    size: int = eqx.field(static=True, default=0)
+
+    def init(self, operator, options):
+        del options
+        C, M, k, size = self.n_cameras, self.n_images, self.n_res, self.size
+        struct = operator.in_structure()
+        probes = jnp.asarray(_probes(C, M, size), struct.dtype)
+        # The operator is linear: its JVP at zero is itself, and unlike a vmapped call this
+        # leaves the (closure-converted) function's own argument unbatched.
+        zero = jnp.zeros(struct.shape, struct.dtype)
+        jd, damped = jax.vmap(lambda v: jax.jvp(operator.mv, (zero,), (v,))[1])(probes)
+        n_rows = C * M * k
+        cols = jd[:, :n_rows].reshape(-1, C, M, k)
+        jac_p = jnp.moveaxis(cols[: size + 6], 0, -1)
+        jac_x = jnp.moveaxis(cols[size + 6 :], 0, -1)
+        pins = jnp.sum(jd[:, n_rows:], axis=0)
+        damping = jnp.sum(damped * damped, axis=0)
+        state = _arrow_normal(jac_p, jac_x, pins + damping, size)
+        return state, jac_p, jac_x, pins, jnp.sqrt(damping)
+
+    def compute(self, state, vector, options):
+        del options
+        arrow, jac_p, jac_x, pins, root_damping = state
+        residual, damped = vector
+        C, M, k = self.n_cameras, self.n_images, self.n_res
+        n_rows = C * M * k
+        r = residual[:n_rows].reshape(C, M, k)
+        rhs = _arrow_gradient(jac_p, jac_x, r, self.size)
+        rhs = rhs + pins * residual[n_rows:] + root_damping * damped
+        return _arrow_solve(arrow, rhs, self.n_global), lx.RESULTS.successful, {}
+
+
+def _probes(n_cameras: int, n_images: int, size: int) -> np.ndarray:
+    """`(size + 9, n)` 0/1 tangents in `y`'s layout: camera parameter `i` (intrinsics, then
+    pose) of every camera that has it, then centre coordinate `j` of every centre."""
+    slices, n_global = _camera_slices(n_cameras, size)
+    probes = np.zeros((size + 9, n_global + 3 * n_images))
+    for offset, n in slices:
+        probes[np.arange(n), offset + np.arange(n)] = 1.0
+    for j in range(3):
+        probes[size + 6 + j, n_global + j :: 3] = 1.0
+    return probes
+
+
+def _padded_index(n_cameras: int, size: int) -> np.ndarray:
+    """Positions in the padded `(C · (size + 6))` camera parameters of the global block's
+    entries (camera 0 has no pose)."""
+    width = size + 6
+    return np.array([c * width + p for c in range(n_cameras) for p in range(width if c else size)])
+
+
+def _arrow_normal(jac_p, jac_x, diag, size: int):
+    """The arrow blocks of `JᵀJ + diag(diag)` from the image blocks `jac_p (C, M, k, size+6)`
+    (camera 0's pose columns zero) and `jac_x (C, M, k, 3)`: the centre blocks' Cholesky
+    factors, `V⁻¹ Wᵀ` and the Schur complement of the global block."""
+    n_cameras, n_images = jac_p.shape[:2]
+    index = _padded_index(n_cameras, size)
+    n_global = index.size
+    width = jac_p.shape[-1]
+    u_c = jnp.einsum("cmkp,cmkq->cpq", jac_p, jac_p)
+    eye = jnp.eye(n_cameras, dtype=jac_p.dtype)
+    u = (eye[:, None, :, None] * u_c[:, :, None, :]).reshape(n_cameras * width, -1)
+    u = u[index][:, index] + jnp.diag(diag[:n_global])
+    w = jnp.einsum("cmkp,cmkj->mcpj", jac_p, jac_x).reshape(n_images, -1, 3)[:, index]
+    v = jnp.einsum("cmki,cmkj->mij", jac_x, jac_x)
+    v = v + jax.vmap(jnp.diag)(diag[n_global:].reshape(n_images, 3))
+    v_chol = jax.vmap(cholesky_unrolled)(v)
+    v_inv_wt = jax.vmap(lambda lo, wm: jax.vmap(lambda c: cho_solve(lo, c))(wm))(v_chol, w)
+    schur = u - jnp.einsum("mgb,mhb->gh", w, v_inv_wt)
+    return w, v_chol, v_inv_wt, schur
+
+
+def _arrow_gradient(jac_p, jac_x, r, size: int):
+    """`Jᵀ r` of the image residuals `r (C, M, k)`, in `y`'s layout."""
+    n_cameras = jac_p.shape[0]
+    g_p = jnp.einsum("cmkp,cmk->cp", jac_p, r).reshape(-1)[_padded_index(n_cameras, size)]
+    g_x = jnp.einsum("cmkj,cmk->mj", jac_x, r).reshape(-1)
+    return jnp.concatenate([g_p, g_x])
+
+
+def _arrow_solve(arrow, rhs, n_global: int):
+    """Solve the arrow system of `_arrow_normal` for `rhs` (`y`'s layout)."""
+    w, v_chol, v_inv_wt, schur = arrow
+    rhs_g, rhs_s = rhs[:n_global], rhs[n_global:].reshape(-1, 3)
+    v_inv_rhs = jax.vmap(cho_solve)(v_chol, rhs_s)
+    x_g = _dense_spd_solve(schur, rhs_g - jnp.einsum("mgb,mb->g", w, v_inv_rhs))
+    x_s = v_inv_rhs - jnp.einsum("mgb,g->mb", v_inv_wt, x_g)
+    return jnp.concatenate([x_g, x_s.reshape(-1)])
+
+
+def _solver(rtol, atol, n_global, n_cameras, n_images, n_res, size):
     lm = LevenbergMarquardt(rtol=rtol, atol=atol, n_global=n_global)
-    descent = optx.DampedNewtonDescent(linear_solver=_ArrowDenseSchur(n_global=n_global))
+    linear = _ImageBlocks(
+        n_global=n_global, n_cameras=n_cameras, n_images=n_images, n_res=n_res, size=size
+    )
+    descent = optx.DampedNewtonDescent(linear_solver=linear)
     return eqx.tree_at(lambda s: s.descent, lm, descent)
 
 
@@ -279,7 +386,10 @@ def refine_joint(
     fn = lambda y, args: joint_residuals(y, data, layout)  # noqa: E731
     y0 = jnp.zeros(n_global + 3 * n_images, dtype)
     floor = 1000 * float(jnp.finfo(dtype).eps)
-    solver = _solver(max(rtol, floor), max(atol, floor), n_global)
+    n_res = data.points.shape[2] if layout.per_point else 5
+    solver = _solver(
+        max(rtol, floor), max(atol, floor), n_global, n_cameras, n_images, n_res, layout.size
+    )
     sol = optx.least_squares(
         fn, solver, y0, max_steps=max_steps, throw=False, adjoint=optx.ImplicitAdjoint()
     )
@@ -318,8 +428,10 @@ def joint_covariance(y, data: JointData, layout: Layout):
     inverse Schur complement's diagonal blocks), for unit pixel noise. `(C, n, n)`."""
     n_cameras = data.K0.shape[0]
     slices, n_global = _camera_slices(n_cameras, layout.size)
-    jac = jax.jacfwd(joint_residuals)(y, data, layout)
-    schur = _ArrowDenseSchur(n_global=n_global).init(lx.MatrixLinearOperator(jac), {})[-1]
+    _, jac_p, jac_x = _image_jacobians(y, data, layout)
+    jac_p = jac_p.at[0, ..., layout.size :].set(0.0)  # camera 0's pose is the world frame
+    pins = _pins(jnp.ones_like(y), data, layout)
+    schur = _arrow_normal(jac_p, jac_x, pins, layout.size)[-1]
     cov_g = jax.vmap(lambda e: _dense_spd_solve(schur, e))(jnp.eye(n_global, dtype=y.dtype))
     n_named = len(layout.estimated)
     out = []

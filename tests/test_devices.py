@@ -1,0 +1,186 @@
+"""The rig axis on every local device: `calibrate_batch` and `calibrate_cameras_batch` on two
+host devices (a subprocess with `XLA_FLAGS=--xla_force_host_platform_device_count=2`) give the
+one-device results bit for bit, whatever the batch size, with bad rigs inside; and the
+command line's and the benchmarks' device-count default."""
+
+import os
+import subprocess
+import sys
+import textwrap
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+import pytest
+
+import jaxcal
+from jaxcal import _devices, synth
+
+N_RIGS = 67  # odd: padded to 128 on two devices, to 128 (two chunks) on one
+
+
+def make_rigs(n=N_RIGS):
+    """Small rigs (3 views x 3 spheres x 60 points, σ 0.5 px); rig 5 has a NaN among its valid
+    points, rig 11 only two sphere images (TOO_FEW_SPHERES)."""
+    keys = jax.random.split(jax.random.PRNGKey(3), n)
+    rigs = jax.vmap(lambda k: synth.random_rig(k, 3, 3, 60, noise_px=0.5))(keys)
+    points = rigs.points.at[5, 1, 2, 7, 0].set(jnp.nan)
+    mask = rigs.mask.at[11, 1:].set(False).at[11, 0, 2].set(False)
+    return points, mask
+
+
+def make_camera_rigs(n=5):
+    """`n` rigs of 3 cameras, 6 positions of 3 spheres, 40 points, σ 0.5 px: points, mask,
+    radii."""
+    keys = jax.random.split(jax.random.PRNGKey(5), n)
+    rigs = jax.vmap(lambda k: synth.random_camera_rig(k, 3, 6, 3, 40, noise_px=0.5))(keys)
+    return rigs.points, rigs.mask, rigs.radii[0]
+
+
+def flat(cal) -> dict:
+    leaves = jax.tree_util.tree_leaves_with_path(cal)
+    return {jax.tree_util.keystr(path): np.asarray(x) for path, x in leaves}
+
+
+SCRIPT = textwrap.dedent(
+    """
+    import sys
+    import jax
+    jax.config.update("jax_enable_x64", True)
+    import numpy as np
+    sys.path.insert(0, sys.argv[2])
+    import jaxcal
+    from test_devices import N_RIGS, flat, make_camera_rigs, make_rigs
+
+    assert len(jax.devices()) == 2, jax.devices()
+    points, mask = make_rigs()
+    out = {}
+    for refine in (False, True):
+        cal = jaxcal.calibrate_batch(points, mask, refine=refine)
+        assert cal.K.sharding.device_set == set(jax.devices()), cal.K.sharding
+        for name, x in flat(cal).items():
+            out[f"{refine}{name}"] = x
+    # Odd batch sizes: 1 and 3 (one chunk a device, mostly pad), 129 (two chunks a device).
+    for n in (1, 3, 129):
+        idx = np.arange(n) % N_RIGS
+        for name, x in flat(jaxcal.calibrate_batch(points[idx], mask[idx])).items():
+            out[f"odd{n}{name}"] = x
+    # Several cameras (linear starts, posed).
+    pts, msk, radii = make_camera_rigs()
+    cams = jaxcal.calibrate_cameras_batch(pts, msk, radii=radii, refine=False)
+    for name, x in flat(cams).items():
+        out[f"cams{name}"] = x
+    np.savez(sys.argv[1], **out)
+    """
+)
+
+
+@pytest.fixture(scope="module")
+def results(tmp_path_factory):
+    """The results with two host devices (a subprocess), and here with one (computed while the
+    subprocess runs)."""
+    path = tmp_path_factory.mktemp("devices") / "out.npz"
+    env = dict(os.environ, XLA_FLAGS=f"{_devices.HOST_DEVICE_FLAG}=2")
+    if jax.config.jax_compilation_cache_dir:
+        env.setdefault("JAX_COMPILATION_CACHE_DIR", jax.config.jax_compilation_cache_dir)
+    tests = os.path.dirname(__file__)
+    proc = subprocess.Popen(
+        [sys.executable, "-c", SCRIPT, str(path), tests],
+        env=env,
+        stdout=subprocess.PIPE,
+        stderr=subprocess.PIPE,
+        text=True,
+    )
+    try:
+        points, mask = make_rigs()
+        here = {r: flat(jaxcal.calibrate_batch(points, mask, refine=r)) for r in (False, True)}
+        pts, msk, radii = make_camera_rigs()
+        cams = jaxcal.calibrate_cameras_batch(pts, msk, radii=radii, refine=False)
+        here["cams"] = flat(cams)
+        _, stderr = proc.communicate(timeout=3000)
+    finally:
+        proc.kill()
+    assert proc.returncode == 0, stderr[-3000:]
+    with np.load(path) as data:
+        return dict(data), here
+
+
+@pytest.mark.parametrize("refine", [False, True])
+def test_two_devices_bit_identical_to_one(results, refine):
+    """Two devices and this one-device process: the same bits for every field of every rig,
+    the bad rigs' statuses included."""
+    two, here = results
+    for name, x in here[refine].items():
+        np.testing.assert_array_equal(two[f"{refine}{name}"], x, err_msg=name)
+    status = here[refine][".status"]
+    assert status[5] == jaxcal.Status.NON_FINITE_INPUT
+    assert status[11] == jaxcal.Status.TOO_FEW_SPHERES
+    assert np.mean(status == jaxcal.Status.OK) > 0.9
+
+
+def test_two_devices_odd_batch_sizes(results):
+    """Batches of 1, 3 and 129 rigs on two devices: each rig as in the batch of 67 here."""
+    two, here = results
+    for n in (1, 3, 129):
+        idx = np.arange(n) % N_RIGS
+        for name, x in here[False].items():
+            np.testing.assert_array_equal(two[f"odd{n}{name}"], x[idx], err_msg=name)
+
+
+def test_cameras_two_devices_bit_identical_to_one(results):
+    """`calibrate_cameras_batch` on two devices and on one: the same bits."""
+    two, here = results
+    assert here["cams"]
+    for name, x in here["cams"].items():
+        np.testing.assert_array_equal(two[f"cams{name}"], x, err_msg=name)
+
+
+def test_devices_argument_and_chunk_none():
+    """`devices` names the mesh; `chunk=None` (one vmap a device) agrees to rounding."""
+    points, mask = make_rigs(5)
+    a = jaxcal.calibrate_batch(points, mask, devices=jax.devices()[:1])
+    b = jaxcal.calibrate_batch(points, mask, chunk=None)
+    np.testing.assert_array_equal(a.status, b.status)
+    np.testing.assert_allclose(a.K, b.K, rtol=1e-9)
+    with pytest.raises(ValueError, match="at least one device"):
+        jaxcal.calibrate_batch(points, mask, devices=[])
+
+
+def test_default_host_devices(monkeypatch):
+    """Set to the core count only when XLA_FLAGS is unset and JAX has not started."""
+    monkeypatch.delenv("XLA_FLAGS", raising=False)
+    jnp.zeros(1).block_until_ready()  # JAX started in this process
+    assert not _devices.default_host_devices()
+    assert "XLA_FLAGS" not in os.environ
+    monkeypatch.setattr(_devices, "_backends_initialised", lambda: False)
+    monkeypatch.setenv("XLA_FLAGS", "--xla_cpu_enable_fast_math=false")
+    assert not _devices.default_host_devices()
+    assert os.environ["XLA_FLAGS"] == "--xla_cpu_enable_fast_math=false"
+    monkeypatch.delenv("XLA_FLAGS")
+    assert _devices.default_host_devices(4)
+    assert os.environ["XLA_FLAGS"] == f"{_devices.HOST_DEVICE_FLAG}=4"
+
+
+@pytest.mark.xfail(
+    strict=True,
+    reason="`import jaxcal` starts JAX (module-level jnp constants, e.g. in geometry/ellipse.py), "
+    "so the CLI's main() is too late to set XLA_FLAGS",
+)
+def test_cli_sets_host_devices():
+    """`python -m jaxcal` (a fresh process without XLA_FLAGS) sees one device a core."""
+    code = (
+        "import os, sys, jax\n"
+        "from jaxcal.cli import main as m\n"
+        "m._COMMANDS[sys.argv[1]] = lambda args: print(len(jax.devices())) or 0\n"
+        "sys.exit(m.main([sys.argv[1], *sys.argv[2:]]))\n"
+    )
+    env = {k: v for k, v in os.environ.items() if k != "XLA_FLAGS"}
+    done = subprocess.run(
+        [sys.executable, "-c", code, "locate", "x.png", "--camera", "c.yaml", "--radius", "1"],
+        env=env,
+        capture_output=True,
+        text=True,
+        timeout=300,
+    )
+    assert done.returncode == 0, done.stderr[-2000:]
+    assert int(done.stdout.split()[-1]) == max(os.cpu_count(), 1)
