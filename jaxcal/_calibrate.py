@@ -19,6 +19,7 @@ from jaxtyping import Array, Bool, Float, Int
 from ._devices import map_rigs
 from ._inputs import (
     as_points,
+    check_chunk,
     check_extras,
     check_options,
     duplicate_message,
@@ -441,8 +442,7 @@ def calibrate_batch(
     constraints = check_options(method, planes, constraints)
     pts, m = as_points(points, mask, batch=True)
     (pp, pp_axis), (r, r_axis), (k, k_axis) = check_extras(pts, principal_point, radii, K, True)
-    if chunk is not None and (not isinstance(chunk, int) or chunk < 1):
-        raise ValueError(f"chunk must be a positive int or None, got {chunk!r}")
+    check_chunk(chunk)
     options = dict(
         method=method,
         planes=planes,

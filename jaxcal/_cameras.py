@@ -38,7 +38,7 @@ from jaxtyping import Array, Bool, Float, Int
 
 from ._calibrate import Calibration, calibrate_rig
 from ._devices import map_rigs
-from ._inputs import as_points, check_options, raise_for_status
+from ._inputs import as_points, check_chunk, check_options, raise_for_status
 from ._prepare import generic_camera
 from ._quality import POOR_FIT_THRESHOLD, fit_excess, sphere_ssr
 from ._status import Status
@@ -659,15 +659,9 @@ def calibrate_cameras_batch(
     that every rig's result is bit-identical whatever the batch and the number of devices;
     `chunk=None`: one `vmap` over each device's share."""
     pts, m, r, axis = _check(points, mask, radii, method, batch=True)
-    if chunk is not None and (not isinstance(chunk, int) or chunk < 1):
-        raise ValueError(f"chunk must be a positive int or None, got {chunk!r}")
-    options = dict(
-        method=method,
-        distortion=distortion,
-        refine=refine,
-        refine_single=refine_single,
-        max_steps=max_steps,
-    )
+    check_chunk(chunk)
+    values = (method, distortion, refine, refine_single, max_steps)
+    options = dict(zip(_DEFAULTS, values, strict=True))
     if pts.shape[0] == 0:
         return _many(pts, m, r, axis, **options)
     per_rig = {"points": pts, "mask": m} | ({"radii": r} if axis == 0 else {})

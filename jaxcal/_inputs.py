@@ -231,3 +231,9 @@ def undetermined_message(cal) -> str:
         "a known K or focal length (K=...), a known principal point, several cameras seeing the "
         "same spheres, or more and larger sphere images spread to the image corners."
     )
+
+
+def check_chunk(chunk) -> None:
+    """`chunk` of the batched entry points: a positive int, or None."""
+    if chunk is not None and (not isinstance(chunk, int) or chunk < 1):
+        raise ValueError(f"chunk must be a positive int or None, got {chunk!r}")

@@ -206,9 +206,9 @@ for ax, data, xs, xlabel in (
     ax.set(
         xlabel=xlabel,
         ylabel="RMSE / CRLB",
-        yscale="log",
         title="RMS of error / bound per trial, 95 % χ² intervals",
     )
+    nh.log_axis(ax, [0.8, 0.9, 1, 1.2, 1.5, 2, 3, 5, 10, 20], axis="y")
     ax.legend()
 plt.show()
 
@@ -278,22 +278,33 @@ print(
     f"at n = 200, {100 * se_mae / np.sqrt(500):.1f} % at n = 500"
 )
 
-# Every point of the refined curves against the bound: how many intervals hold 1.
-ratios = [
-    (x, d[x]["stats"]["refined"])
+# Every point of the refined curves against the bound: how many intervals hold 1, apart for
+# the smallest spheres (under 10 mm: sphere images of a few pixels, where the refinement is
+# far from linear and not efficient).
+R_SMALL = 10.0
+points_all = [
+    (float(x), d is by_radius, d[x]["stats"]["refined"])
     for d in (by_radius, by_views)
     for x in d
     if "refined" in d[x]["stats"]
 ]
-lows = np.concatenate([s["ratio_lo"] for _, s in ratios])
-highs = np.concatenate([s["ratio_hi"] for _, s in ratios])
-values = np.concatenate([s["ratio"] for _, s in ratios])
+regular = [s_ for x, is_r, s_ in points_all if not (is_r and x < R_SMALL)]
+small = [(x, s_) for x, is_r, s_ in points_all if is_r and x < R_SMALL]
+lows = np.concatenate([s_["ratio_lo"] for s_ in regular])
+highs = np.concatenate([s_["ratio_hi"] for s_ in regular])
+values = np.concatenate([s_["ratio"] for s_ in regular])
 holds = int(np.sum((lows <= 1) & (highs >= 1)))
+below = int(np.sum(highs < 1))
 print(
-    f"\nrefined RMSE / CRLB over every radius and image count and parameter: "
+    f"\nrefined RMSE / CRLB, radii from {R_SMALL:g} mm and every image count, five parameters: "
     f"{values.min():.2f} … {values.max():.2f}; the 95 % interval holds 1 in {holds} of "
-    f"{len(values)} (about {0.95 * len(values):.0f} expected)"
+    f"{len(values)} (about {0.95 * len(values):.0f} expected), lies below 1 in {below}"
 )
+for x, s_ in small:
+    print(
+        f"  {x:g} mm: refined RMSE / CRLB of fx "
+        f"{nh.interval(s_['ratio'][0], s_['ratio_lo'][0], s_['ratio_hi'][0])} ({s_['selection']})"
+    )
 
 # %% [markdown]
 # ## Conclusions
@@ -316,13 +327,20 @@ nh.conclusions(
         f"{100 * by_radius[r_small]['stats']['refined']['rmse'][0] / TRUE[0]:.1f} % to "
         f"{100 * ref_big['rmse'][0] / TRUE[0]:.2f} %; RMSE / CRLB at {r_big:g} mm "
         f"{nh.interval(ref_big['ratio'][0], ref_big['ratio_lo'][0], ref_big['ratio_hi'][0])}.",
-        f"Refined RMSE / CRLB ranges {values.min():.2f} … {values.max():.2f} over all points, "
-        f"with 1 inside the 95 % interval in {holds} of {len(values)} (about "
-        f"{0.95 * len(values):.0f} expected for an estimator at the bound): "
+        f"From {R_SMALL:g} mm on, refined RMSE / CRLB ranges {values.min():.2f} … "
+        f"{values.max():.2f}, with 1 inside the 95 % interval in {holds} of {len(values)} "
+        f"(about {0.95 * len(values):.0f} expected at the bound) and below it in {below}: "
         + (
             "consistent with the bound, not below it."
             if holds >= 0.85 * len(values)
             else "more misses than chance."
+        )
+        + (
+            f" Below {R_SMALL:g} mm it is above the bound (fx: "
+            + ", ".join(f"{s_['ratio'][0]:.1f} at {x:g} mm" for x, s_ in small)
+            + ")."
+            if small
+            else ""
         ),
         f"The measures of the same errors against the bound differ by up to "
         f"{100 * (max(fx_measures) / min(fx_measures) - 1):.0f} % "

@@ -224,12 +224,15 @@ if HAVE_DATA:
 if HAVE_DATA:
     fig, axes = plt.subplots(1, 3, figsize=(16, 4.2))
     ax = axes[0]
+    rms_sphere, rms_free = [], []
     for i, p in enumerate(outlines):
         conic = jaxcal.sphere_conic(jnp.asarray(centres[i]), R_BALL, jnp.asarray(K_REF))
         r_sphere = np.asarray(jaxcal.sampson_distance(conic, jnp.asarray(p)))
         r_free = np.asarray(
             jaxcal.sampson_distance(jnp.asarray(np.asarray(fixed.conics)[i, 0]), jnp.asarray(p))
         )
+        rms_sphere.append(np.sqrt(np.mean(r_sphere**2)))
+        rms_free.append(np.sqrt(np.mean(r_free**2)))
         centre = p.mean(0)
         angle = np.degrees(np.arctan2(p[:, 1] - centre[1], p[:, 0] - centre[0]))
         order = np.argsort(angle)
@@ -258,6 +261,12 @@ if HAVE_DATA:
         title="Photo 1: sphere image of K_ref vs its own ellipse fit",
     )
     axes[1].legend(markerscale=6)
+    print(
+        "RMS residual per photo (px): about the sphere image of K_ref",
+        np.round(rms_sphere, 2),
+        "| about its own ellipse",
+        np.round(rms_free, 2),
+    )
     ax = axes[2]
     ax.bar(
         np.arange(1, 9),
@@ -323,9 +332,12 @@ if HAVE_DATA:
             f"{rms_pose:.2f} cm RMS [{lo:.2f}, {hi:.2f}] with one rigid motion per camera pose and "
             f"a common scale {scale_pose:.3f}; one rigid motion for all 8 gives "
             f"{100 * np.sqrt(np.mean(fits['one rigid motion, all 8'][0] ** 2)):.1f} cm.",
-            f"The outlines sit {noise:.2f} px RMS from the sphere images (quality statistic "
-            f"{excess.min():.0f}–{excess.max():.0f}, POOR_FIT above 60): systematic deviations "
-            "(occlusion, shadow) larger than the detection noise.",
+            f"The outlines are ellipses ({np.median(rms_free):.2f} px RMS, median over the "
+            f"photos, about their own ellipse fits) but not the sphere images of the reference "
+            f"K ({np.median(rms_sphere):.2f} px RMS, a two-lobed pattern around the outline; "
+            f"quality statistic {excess.min():.0f}–{excess.max():.0f}, POOR_FIT above 60): "
+            "the reference K (or the lens, distortion not being modelled) predicts a different "
+            "elongation of the sphere images.",
             f"The LiDAR cannot settle f either: with the radius free the best focal factor is "
             f"φ = {best_free:.2f} at {profile[:, 1].min():.2f} cm vs "
             f"{np.interp(1.0, PHI, profile[:, 1]):.2f} cm "

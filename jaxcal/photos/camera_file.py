@@ -276,14 +276,21 @@ def _camera(path: Path, get) -> Camera:
 def _radial(path: Path, coeffs: np.ndarray, stacklevel: int) -> np.ndarray:
     """k1, k2 of OpenCV's distortion vector, warning about any other non-zero coefficient
     (`stacklevel` points the warning at the caller of `load_camera`)."""
-    for name, value in zip(_DIST_NAMES[2:], coeffs[2:], strict=False):
+    warn_dropped(f"{path}", coeffs, 2, "jaxcal's model is radial k1, k2 only", stacklevel)
+    return coeffs[:2]
+
+
+def warn_dropped(where: str, coeffs: np.ndarray, kept: int, model: str, stacklevel: int) -> None:
+    """Warn about every non-zero one of OpenCV's distortion coefficients `coeffs` past the
+    first `kept`, which `model` cannot represent (`stacklevel` as `warnings.warn`'s, counted
+    from the caller of this function)."""
+    for name, value in zip(_DIST_NAMES[kept:], coeffs[kept:], strict=False):
         if value != 0:
             warnings.warn(
-                f"{path}: distortion coefficient {name} = {value:g} cannot be represented "
-                "(jaxcal's model is radial k1, k2 only); it is dropped",
-                stacklevel=stacklevel,
+                f"{where}: distortion coefficient {name} = {value:g} cannot be represented "
+                f"({model}); it is dropped",
+                stacklevel=stacklevel + 1,
             )
-    return coeffs[:2]
 
 
 def _write_yaml(path: Path, camera: Camera) -> None:
@@ -308,7 +315,9 @@ def _write_yaml(path: Path, camera: Camera) -> None:
         fs.release()
 
 
-def _read_yaml(path: Path) -> Camera:
+def open_storage(path: Path):
+    """`cv2.FileStorage` of `path` for reading; `ValueError` naming the path when OpenCV
+    cannot read it."""
     import cv2
 
     try:
@@ -319,6 +328,11 @@ def _read_yaml(path: Path) -> Camera:
         raise ValueError(f"{path}: not an OpenCV FileStorage file: {message}") from None
     if not fs.isOpened():
         raise ValueError(f"{path}: not an OpenCV FileStorage file")
+    return fs
+
+
+def _read_yaml(path: Path) -> Camera:
+    fs = open_storage(path)
     try:
         root = fs.root()
         if not root.isMap():

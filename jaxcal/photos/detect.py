@@ -670,22 +670,22 @@ def _as_image(image):
 
 
 def detect_spheres(
-    image,
+    image: np.ndarray,
     *,
-    max_spheres=None,
-    min_radius=15.0,
-    max_radius=None,
-    sigma=1.0,
-    min_coverage=0.5,
-    max_aspect=2.0,
-    inlier_px=1.0,
-    max_spread_px=0.4,
-    min_contrast=None,
-    seed=0,
-    outermost=0.4,
-    proposals=40,
-    min_shading=0.05,
-):
+    max_spheres: int | None = None,
+    min_radius: float = 15.0,
+    max_radius: float | None = None,
+    sigma: float = 1.0,
+    min_coverage: float = 0.5,
+    max_aspect: float = 2.0,
+    inlier_px: float = 1.0,
+    max_spread_px: float = 0.4,
+    min_contrast: float | None = None,
+    seed: int = 0,
+    outermost: float = 0.4,
+    proposals: int = 40,
+    min_shading: float = 0.05,
+) -> list[np.ndarray]:
     """Find spheres in an image and return their silhouette outlines as sub-pixel points.
 
     **Arguments:**

@@ -75,6 +75,8 @@ from pathlib import Path
 import equinox as eqx
 import numpy as np
 
+from .camera_file import open_storage, warn_dropped
+
 FORMATS = ("toml", "yaml", "json", "colmap")
 _SUFFIXES = {".toml": "toml", ".yaml": "yaml", ".yml": "yaml", ".json": "json"}
 _COLMAP_FILES = ("cameras.txt", "images.txt", "points3D.txt")
@@ -520,13 +522,7 @@ def _coefficients(path, key: str, value, stacklevel: int) -> np.ndarray:
             f"{path}: {key} must have 4, 5, 8, 12 or 14 values (OpenCV's [k1, k2, p1, p2, k3, "
             f"...]), got {d.size}"
         )
-    for name, v in zip(_DIST_NAMES[5:], d[5:], strict=False):
-        if v != 0:
-            warnings.warn(
-                f"{path}: {key}: distortion coefficient {name} = {v:g} cannot be represented "
-                "(a rig camera holds k1, k2, p1, p2, k3); it is dropped",
-                stacklevel=stacklevel,
-            )
+    warn_dropped(f"{path}: {key}", d, 5, "a rig camera holds k1, k2, p1, p2, k3", stacklevel)
     return d[:5]
 
 
@@ -796,16 +792,7 @@ def _write_yaml(path: Path, rig: Rig) -> None:
 
 
 def _read_yaml(path: Path) -> Rig:
-    import cv2
-
-    try:
-        fs = cv2.FileStorage(str(path), cv2.FILE_STORAGE_READ)
-    except (cv2.error, SystemError) as error:
-        cause = getattr(error, "__cause__", None) or error
-        message = str(cause).strip().splitlines()[-1] if str(cause).strip() else repr(cause)
-        raise ValueError(f"{path}: not an OpenCV FileStorage file: {message}") from None
-    if not fs.isOpened():
-        raise ValueError(f"{path}: not an OpenCV FileStorage file")
+    fs = open_storage(path)
     try:
         if not fs.root().isMap():
             raise ValueError(f"{path}: not an OpenCV FileStorage map of keys")
