@@ -296,9 +296,7 @@ def warn_dropped(where: str, coeffs: np.ndarray, kept: int, model: str, stacklev
 def _write_yaml(path: Path, camera: Camera) -> None:
     import cv2
 
-    fs = cv2.FileStorage(str(path), cv2.FILE_STORAGE_WRITE | cv2.FILE_STORAGE_FORMAT_YAML)
-    if not fs.isOpened():
-        raise ValueError(f"{path}: cannot open for writing")
+    fs = open_storage(path, write=True)
     try:
         fs.writeComment("Camera intrinsics written by jaxcal; pixels as OpenCV (origin at the")
         fs.writeComment("centre of the top-left pixel). std_*: 1-sigma values; rms_px: RMS")
@@ -315,11 +313,16 @@ def _write_yaml(path: Path, camera: Camera) -> None:
         fs.release()
 
 
-def open_storage(path: Path):
-    """`cv2.FileStorage` of `path` for reading; `ValueError` naming the path when OpenCV
-    cannot read it."""
+def open_storage(path: Path, *, write: bool = False):
+    """`cv2.FileStorage` of `path` for reading (or writing YAML); `ValueError` naming the path
+    when OpenCV cannot open it."""
     import cv2
 
+    if write:
+        fs = cv2.FileStorage(str(path), cv2.FILE_STORAGE_WRITE | cv2.FILE_STORAGE_FORMAT_YAML)
+        if not fs.isOpened():
+            raise ValueError(f"{path}: cannot open for writing")
+        return fs
     try:
         fs = cv2.FileStorage(str(path), cv2.FILE_STORAGE_READ)
     except (cv2.error, SystemError) as error:
@@ -402,13 +405,20 @@ def _write_json(path: Path, camera: Camera) -> None:
     path.write_text("{\n" + ",\n".join(items) + "\n}\n", encoding="utf-8")
 
 
-def _read_json(path: Path) -> Camera:
+def read_json_object(path: Path, what: str) -> dict:
+    """The JSON object in `path`; `ValueError` naming the path and `what` the file should be
+    (e.g. "camera file") when it is not JSON or not an object."""
     try:
         data = json.loads(path.read_text(encoding="utf-8"))
     except (json.JSONDecodeError, UnicodeDecodeError) as error:
-        raise ValueError(f"{path}: not a JSON camera file: {error}") from None
+        raise ValueError(f"{path}: not a JSON {what}: {error}") from None
     if not isinstance(data, dict):
-        raise ValueError(f"{path}: not a JSON camera file: the top level must be an object")
+        raise ValueError(f"{path}: not a JSON {what}: the top level must be an object")
+    return data
+
+
+def _read_json(path: Path) -> Camera:
+    data = read_json_object(path, "camera file")
 
     def get(key, kind):
         value = data.get(key)
@@ -473,6 +483,33 @@ def _write_colmap(path: Path, camera: Camera) -> None:
     path.write_text("\n".join(lines) + "\n", encoding="utf-8")
 
 
+def colmap_camera_line(where: str, line: str, models: dict):
+    """The fields of one line of COLMAP's `cameras.txt`, `CAMERA_ID MODEL WIDTH HEIGHT
+    PARAMS...`, for the camera models `models` (name → `(number of params, unpack)`).
+
+    **Returns:** `(camera_id, model, width, height, params, unpack)`.
+
+    **Raises:** `ValueError` naming `where` for a malformed line or an unsupported model.
+    """
+    fields = line.replace(",", " ").split()
+    if len(fields) < 4:
+        raise ValueError(f"{where}: expected CAMERA_ID MODEL WIDTH HEIGHT PARAMS..., got {line!r}")
+    model = fields[1]
+    if model not in models:
+        raise ValueError(f"{where}: camera model {model!r} not supported; one of {list(models)}")
+    n_params, unpack = models[model]
+    try:
+        camera_id, w, h = int(fields[0]), int(fields[2]), int(fields[3])
+        params = [float(p) for p in fields[4:]]
+    except ValueError:
+        raise ValueError(
+            f"{where}: CAMERA_ID, WIDTH, HEIGHT must be integers and PARAMS numbers"
+        ) from None
+    if len(params) != n_params or not all(math.isfinite(p) for p in params):
+        raise ValueError(f"{where}: {model} needs {n_params} finite parameters, got {len(params)}")
+    return camera_id, model, w, h, params, unpack
+
+
 def _read_colmap(path: Path) -> Camera:
     try:
         text = path.read_text(encoding="utf-8")
@@ -496,23 +533,8 @@ def _read_colmap(path: Path) -> Camera:
             stacklevel=3,
         )
     number, line = cameras[0]
-    fields = line.replace(",", " ").split()
     where = f"{path}, line {number}"
-    if len(fields) < 4:
-        raise ValueError(f"{where}: expected CAMERA_ID MODEL WIDTH HEIGHT PARAMS..., got {line!r}")
-    model = fields[1]
-    if model not in _COLMAP_MODELS:
-        raise ValueError(
-            f"{where}: camera model {model!r} not supported; one of {list(_COLMAP_MODELS)}"
-        )
-    n_params, unpack = _COLMAP_MODELS[model]
-    try:
-        w, h = int(fields[2]), int(fields[3])
-        params = [float(p) for p in fields[4:]]
-    except ValueError:
-        raise ValueError(f"{where}: WIDTH, HEIGHT must be integers and PARAMS numbers") from None
-    if len(params) != n_params or not all(math.isfinite(p) for p in params):
-        raise ValueError(f"{where}: {model} needs {n_params} finite parameters, got {len(params)}")
+    _, model, w, h, params, unpack = colmap_camera_line(where, line, _COLMAP_MODELS)
     if model == "OPENCV":
         _radial(path, np.array([0.0, 0.0, *params[6:8]]), stacklevel=4)
     fx, fy, cx, cy, k1, k2 = unpack(params)

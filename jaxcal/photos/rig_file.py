@@ -75,7 +75,7 @@ from pathlib import Path
 import equinox as eqx
 import numpy as np
 
-from .camera_file import open_storage, warn_dropped
+from .camera_file import colmap_camera_line, open_storage, read_json_object, warn_dropped
 
 FORMATS = ("toml", "yaml", "json", "colmap")
 _SUFFIXES = {".toml": "toml", ".yaml": "yaml", ".yml": "yaml", ".json": "json"}
@@ -746,9 +746,7 @@ def _write_yaml(path: Path, rig: Rig) -> None:
                     f"{value!r} as written (true, false, null, outer white space, quotes, "
                     "line breaks or over 1000 characters); rename it"
                 )
-    fs = cv2.FileStorage(str(path), cv2.FILE_STORAGE_WRITE | cv2.FILE_STORAGE_FORMAT_YAML)
-    if not fs.isOpened():
-        raise ValueError(f"{path}: cannot open for writing")
+    fs = open_storage(path, write=True)
     try:
         fs.writeComment("Camera rig written by jaxcal. Poses camera-from-world: x_cam = R_i")
         fs.writeComment("x_world + T_i; pixels as OpenCV; dist_i: k1 k2 p1 p2 k3; std_i: 1-sigma")
@@ -958,12 +956,7 @@ def _write_json(path: Path, rig: Rig) -> None:
 
 
 def _read_json(path: Path) -> Rig:
-    try:
-        data = json.loads(path.read_text(encoding="utf-8"))
-    except (json.JSONDecodeError, UnicodeDecodeError) as error:
-        raise ValueError(f"{path}: not a JSON rig file: {error}") from None
-    if not isinstance(data, dict):
-        raise ValueError(f"{path}: not a JSON rig file: the top level must be an object")
+    data = read_json_object(path, "rig file")
     entries = _need(path, data, "cameras")
     if not isinstance(entries, list) or not entries:
         raise ValueError(f"{path}: cameras must be a non-empty list of objects")
@@ -1152,28 +1145,7 @@ def _read_colmap(folder: Path) -> Rig:
         if not line or line.startswith("#"):
             continue
         where = f"{cameras_path}, line {number}"
-        fields = line.split()
-        if len(fields) < 4:
-            raise ValueError(
-                f"{where}: expected CAMERA_ID MODEL WIDTH HEIGHT PARAMS..., got {line!r}"
-            )
-        model = fields[1]
-        if model not in _COLMAP_MODELS:
-            raise ValueError(
-                f"{where}: camera model {model!r} not supported; one of {list(_COLMAP_MODELS)}"
-            )
-        n_params, unpack = _COLMAP_MODELS[model]
-        try:
-            camera_id, w, h = int(fields[0]), int(fields[2]), int(fields[3])
-            params = [float(p) for p in fields[4:]]
-        except ValueError:
-            raise ValueError(
-                f"{where}: CAMERA_ID, WIDTH, HEIGHT must be integers and PARAMS numbers"
-            ) from None
-        if len(params) != n_params or not all(math.isfinite(p) for p in params):
-            raise ValueError(
-                f"{where}: {model} needs {n_params} finite parameters, got {len(params)}"
-            )
+        camera_id, model, w, h, params, unpack = colmap_camera_line(where, line, _COLMAP_MODELS)
         fx, fy, cx, cy, coeffs = unpack(params)
         K = [[fx, 0.0, cx - COLMAP_PIXEL_OFFSET], [0.0, fy, cy - COLMAP_PIXEL_OFFSET], [0, 0, 1.0]]
         if model == "FULL_OPENCV":  # k1 k2 p1 p2 k3 k4 k5 k6: OpenCV's order already
