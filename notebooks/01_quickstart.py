@@ -181,26 +181,38 @@ for v, s_, n, off, rms, ex in flagged:
 # linear start off, and whether the refined camera depends on any one photo. Each photo in
 # turn is masked out (absent) and the rest calibrated.
 
+
 # %%
+def fx_or_refusal(points, mask, **options):
+    """fx and status of a calibration, or NaN and the reason where `calibrate` refuses."""
+    try:
+        cal = jaxcal.calibrate(points, mask, **options)
+        return float(cal.K[0, 0]), cal.status.name
+    except ValueError as error:
+        return np.nan, str(error).split(":")[0]
+
+
 loo = []
 with warnings.catch_warnings():
     warnings.simplefilter("ignore")
     for v in range(N_PHOTOS):
         m = mask.copy()
         m[v] = False
-        lin = jaxcal.calibrate(points, m)
-        cal = jaxcal.calibrate(points, m, refine=True)
-        loo.append((nh.k_values(lin.K)[0], nh.k_values(cal.K)[0]))
+        (fx_lin, st_lin), (fx_ref, st_ref) = (
+            fx_or_refusal(points, m),
+            fx_or_refusal(points, m, refine=True),
+        )
+        loo.append((fx_lin, fx_ref))
         print(
-            f"without photo {v + 1}: linear fx {loo[-1][0]:7.2f} | refined fx {loo[-1][1]:7.2f}, "
-            f"status {cal.status.name}"
+            f"without photo {v + 1}: linear fx {fx_lin:7.2f} ({st_lin}) | refined fx "
+            f"{fx_ref:7.2f} ({st_ref})"
         )
 loo = 100 * np.abs(np.array(loo) - DEMO_K[0, 0]) / DEMO_K[0, 0]  # (photos, [linear, refined])
-culprit = int(np.argmin(loo[:, 0]))
+culprit = int(np.nanargmin(loo[:, 0])) if np.any(np.isfinite(loo[:, 0])) else 0
 print(
-    f"fx error, leave-one-out: linear {loo[:, 0].min():.1f} … {loo[:, 0].max():.1f} % "
-    f"(smallest without photo {culprit + 1}), refined {loo[:, 1].min():.2f} … "
-    f"{loo[:, 1].max():.2f} %"
+    f"fx error, leave-one-out: linear {np.nanmin(loo[:, 0]):.1f} … {np.nanmax(loo[:, 0]):.1f} % "
+    f"(smallest without photo {culprit + 1}), refined {np.nanmin(loo[:, 1]):.2f} … "
+    f"{np.nanmax(loo[:, 1]):.2f} % (nan: refused)"
 )
 
 # %% [markdown]
@@ -219,7 +231,7 @@ nh.conclusions(
         f"{np.median(offsets):+.3f} px).",
         f"Leaving out photo {culprit + 1} brings the linear fx error to "
         f"{loo[culprit, 0]:.1f} %; the "
-        f"refined fx stays within {loo[:, 1].max():.2f} % whichever photo is left out.",
+        f"refined fx stays within {np.nanmax(loo[:, 1]):.2f} % whichever photo is left out.",
     ]
 )
 nh.footer(t_start)
