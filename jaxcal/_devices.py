@@ -108,7 +108,9 @@ def map_rigs(
         calls = [(i * CALL_CHUNKS, CALL_CHUNKS) for i in range(many)]
         calls += [(many * CALL_CHUNKS + i, 1) for i in range(few)]
         calls = [(start * chunk, length * chunk) for start, length in calls]
-    if mesh.size == 1 and chunk is not None:
+    if mesh.size == 1 and chunk is None:
+        return _vmapped(per_rig, shared, fn, options)
+    if mesh.size == 1:
         # One device: the compiled `vmap` of one chunk, called chunk by chunk (no shard_map:
         # under it, `lax.map` over the optimistix solves of the distortion start fails to
         # trace), the same per-chunk program as on several devices' blocks.

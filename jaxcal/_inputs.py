@@ -101,8 +101,9 @@ def real_array(value, name: str, *, stacklevel: int = 3):
     kind = {"b": "bool", "c": "complex", "O": "object", "U": "string", "S": "bytes"}
     remedy = "np.real(...) first if the imaginary part is zero" if dtype.kind == "c" else ""
     raise ValueError(
-        f"{name} must be a real array (floating or integer), got dtype {dtype.name} "
-        f"({kind.get(dtype.kind, 'not a number')}): pass float32 or float64 values"
+        f"{name} must be a real array, got dtype {dtype.name} "
+        f"({kind.get(dtype.kind, 'not a number')}): pass float32 or float64 values "
+        "(integers are converted)"
         + (f" ({remedy})" if remedy else "")
     )
 

@@ -102,10 +102,10 @@ class RoundingAwareTrustRegion(optx.ClassicalTrustRegion):
         # problem's damping rows to float64; start in the parameters' dtype instead.
         state = super().init(y, f_info_struct)
         dtype = jnp.result_type(*jax.tree_util.tree_leaves(y))
-        return _RoundingState(step_size=state.step_size.astype(dtype), at_rounding=jnp.array(False))
+        return type(state)(step_size=state.step_size.astype(dtype))
 
     def step(self, first_step, y, y_eval, f_info, f_eval_info, state):
-        step_size, accept, result, _ = super().step(
+        step_size, accept, result, new_state = super().step(
             first_step, y, y_eval, f_info, f_eval_info, state
         )
         y_diff = jax.tree_util.tree_map(lambda a, b: a - b, y_eval, y)
@@ -114,15 +114,8 @@ class RoundingAwareTrustRegion(optx.ClassicalTrustRegion):
         eps = jnp.finfo(jnp.result_type(f_min)).eps
         negligible = jnp.abs(predicted) <= 64 * eps * jnp.abs(f_min)
         kept = jnp.where(negligible, state.step_size, step_size).astype(state.step_size.dtype)
-        keep = _RoundingState(step_size=kept, at_rounding=negligible & ~first_step)
+        keep = type(new_state)(step_size=kept)
         return keep.step_size, accept | negligible, result, keep
-
-
-class _RoundingState(eqx.Module):
-    step_size: Array
-    at_rounding: Array
-    """Whether the step just accepted was predicted to gain no more than rounding: the solve is
-    at its minimum to the precision of its dtype (`LevenbergMarquardt.terminate` stops)."""
 
 
 def _quiet(**kwargs):
@@ -153,10 +146,3 @@ class LevenbergMarquardt(optx.AbstractGaussNewton):
         self.descent = optx.DampedNewtonDescent(linear_solver=ArrowCholesky(n_global=n_global))
         self.search = RoundingAwareTrustRegion()
         self.verbose = _quiet
-
-    def terminate(self, fn, y, args, options, state, tags):
-        """optimistix's Cauchy test, or a step at rounding level (`RoundingAwareTrustRegion`):
-        in float32 the Cauchy tolerances are below what the residuals' rounding lets the steps
-        reach, and LM would run to its step limit at the minimum."""
-        done, result = super().terminate(fn, y, args, options, state, tags)
-        return done | state.search_state.at_rounding, result
