@@ -3,7 +3,7 @@ and the throughput of `calibrate_cameras_batch`.
 
     python benchmarks/cameras.py [--rigs 16] [--repeats 3] [--sigma 0.5] [--distortion]
 
-Rigs (`jaxcal.synth.camera_rigs.random_camera_rig`, the issue's layout): 5 cameras (640 × 480)
+Rigs (`jaxcal.synth.camera_rigs.random_camera_rig`, the benchmark layout): 5 cameras (640 × 480)
 around a 0.5 m workspace, 1–2 m away; 3 spheres of radius 50 mm at 10 positions; 200 contour
 points per sphere image; Gaussian pixel noise; float64. Printed, as medians over the rigs and
 cameras 1…C−1 (camera 0 is the world frame): rotation error (degrees, the paper's

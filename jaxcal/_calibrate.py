@@ -214,7 +214,7 @@ def calibrate_rig(
 
     centres = jnp.where(good[..., None], q * radius[..., None], 0.0)
     rms, ssr_model = _rms_px(q, pts, use & good[..., None], K, dist, distortion)
-    # The quality check (item 3 of issue 7): every used sphere image against its own ellipse fit.
+    # The quality check: every used sphere image against its own ellipse fit.
     count = jnp.sum(use & good[..., None], axis=-1).astype(dtype)
     ssr_ellipse = per_image_ellipse_ssr(pts, use & good[..., None])
     # Checked on every result whose values are returned (UNDETERMINED too: a contour that no

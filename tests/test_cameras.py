@@ -201,7 +201,7 @@ def test_random_camera_rig_truth():
 
 @functools.cache
 def accuracy_rigs():
-    """[noise-free, N_NOISY rigs with σ = 0.5 px]; the paper-like layout of the issue."""
+    """[noise-free, N_NOISY rigs with σ = 0.5 px]; the paper-like benchmark layout."""
     keys = jax.random.split(jax.random.PRNGKey(SEED), N_NOISY + 1)
     make = jax.vmap(lambda k, s: random_camera_rig(k, noise_px=s))
     noise = jnp.array([0.0] + [SIGMA] * N_NOISY)
@@ -324,7 +324,7 @@ def test_camera_centres_property():
 
 N_DISTORTED = 2
 DISTORTED = dict(n_cameras=5, n_positions=10, n_spheres=3, n_points=200)
-"""The issue's layout. (On smaller rigs, 6 positions × 100 points, the per-point joint problem
+"""The benchmark layout. (On smaller rigs, 6 positions × 100 points, the per-point joint problem
 sometimes stops at its step limit: NOT_CONVERGED, correctly reported, an open item.)"""
 
 

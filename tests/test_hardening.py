@@ -1,4 +1,4 @@
-"""Hardening (issue 7): every degenerate input of DESIGN ("Degenerate inputs") gets its status,
+"""Hardening: every degenerate input of DESIGN ("Degenerate inputs") gets its status,
 the quality check flags contours that do not fit the model, the batched API never raises nor
 lets a NaN escape, and a good rig's result does not depend on the rest of its batch.
 
