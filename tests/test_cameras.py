@@ -254,7 +254,7 @@ def test_noise_free_rig_is_exact():
     assert np.all(out.rms_px[0] < 1e-6)
 
 
-def test_noisy_rigs_reach_the_issues_accuracy():
+def test_noisy_rigs_reach_the_target_accuracy():
     """σ = 0.5 px: median rotation error ≤ 0.35°, median translation error ≤ 1 % of the camera
     distance (and of the baseline to camera 0); the joint refinement beats the single-camera
     calibrations it starts from."""
