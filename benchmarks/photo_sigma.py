@@ -14,8 +14,8 @@ Each set is detected with `jaxcal.detect_spheres` and calibrated as `calibrate_i
 (`calibrate(..., refine=True)`, the worst poor fit left out while the rig is `POOR_FIT`), padded
 to one shape so that it compiles once. Printed per style and parameter (fx, fy, u0, v0): the
 RMS of error / σ, the median |error| (px), and the fraction within 1σ and 2σ; then the RMS of
-error / σ over all sets, and the median |fx error| in %; once with the σ as reported, once
-without `misfit_scale` (the point-noise σ alone; the factor is recorded per set as `scale`).
+error / σ over all sets, the median |fx error| in %, and the outline errors τ that the σ
+includes (`Calibration.outline_px`).
 For every used sphere image the detected outline is compared with the exact conic: the signed
 distance of its points (outward positive) is fitted by a Fourier series in the polar angle,
 `a0` being a dilation, the first harmonic a shift (absorbed by the sphere's centre) and the
@@ -170,20 +170,11 @@ def calibrate_set(images, max_spheres):
     return cal, contours, used
 
 
-def _scale(cal):
-    """The covariance factor `calibrate` applied for the images' misfit (1 before it did)."""
-    try:
-        from jaxcal._quality import misfit_scale
-    except ImportError:
-        return 1.0
-    from jaxcal import Status
-
-    status = int(cal.status)
-    if status not in (int(Status.OK), int(Status.UNDETERMINED), int(Status.POOR_FIT)):
-        return 1.0
-    sphere = np.asarray(cal.sphere_status)
-    checked = (sphere == int(Status.OK)) | (sphere == int(Status.POOR_FIT))
-    return float(misfit_scale(np.asarray(cal.fit_excess), checked, len(cal.std)))
+def _outline_px(cal):
+    """The median and largest τ (pixels) of the used images' outline errors."""
+    tau = np.asarray(getattr(cal, "outline_px", np.zeros(1)), float)
+    used = tau[tau > 0]
+    return [float(np.median(used)), float(used.max())] if used.size else [0.0, 0.0]
 
 
 def run_set(style, seed):
@@ -203,7 +194,7 @@ def run_set(style, seed):
         std={k: float(v) for k, v in cal.std.items()},
         excess=np.asarray(cal.fit_excess).tolist(),
         sphere_status=np.asarray(cal.sphere_status).tolist(),
-        scale=_scale(cal),
+        outline_px=_outline_px(cal),
         used=np.asarray(used.any(-1)).tolist(),
         rms_px=float(cal.rms_px),
         n_parameters=len(cal.std),
@@ -313,16 +304,14 @@ def main(argv=None):
 
 
 def report(rows):
-    """The coverage of the reported σ, then of σ̂² (JᵀJ)⁻¹ alone (without `misfit_scale`)."""
+    """The coverage of the reported σ, and the size of the outline errors it includes."""
     print("\n== σ as reported ==")
     summarise(rows)
-    print("\n== σ without the misfit scale (point noise alone) ==")
-    summarise(rows, scale=lambda r: 1 / np.sqrt(r.get("scale", 1.0)))
-    factors = [np.sqrt(r["scale"]) for r in rows if r["ok"] and "scale" in r]
-    if factors:
+    tau = np.array([r["outline_px"] for r in rows if r["ok"] and "outline_px" in r])
+    if tau.size:
         print(
-            f"σ factor sqrt(misfit_scale): median {np.median(factors):.2f}, "
-            f"range {min(factors):.2f}-{max(factors):.2f}"
+            f"outline error τ per set (px): median of the sets' medians {np.median(tau[:, 0]):.3f}"
+            f", largest {tau[:, 1].max():.3f}"
         )
 
 

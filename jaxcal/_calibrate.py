@@ -29,8 +29,9 @@ from ._inputs import (
 )
 from ._linear import intrinsics_from_omega, linear_constraints, omega_basis, solve_omega
 from ._prepare import generic_camera, prepare_sphere_images, rig_frame
-from ._quality import POOR_FIT_THRESHOLD, fit_excess, misfit_scale, per_image_ellipse_ssr
+from ._quality import POOR_FIT_THRESHOLD, fit_excess, per_image_ellipse_ssr
 from ._status import SPHERE_FAULTS, Status
+from .geometry.algebra import safe_sqrt
 from .geometry.conic import normalize_conic, sampson_distance, similarity
 from .geometry.distortion import to_pixels
 from .geometry.ellipse import fit_conic
@@ -73,9 +74,9 @@ class Calibration(eqx.Module):
     """The conic fitted to each sphere image, normalised, in pixels."""
     std: dict[str, Float[Array, " *B"]]
     """1-σ standard deviations of the estimated parameters among "fx", "fy", "skew", "u0",
-    "v0", "k1", "k2" (pixels; k1, k2 dimensionless), from σ̂² (JᵀJ)⁻¹ with σ̂² from the
-    residuals, widened by the sphere images' misfit beyond the point noise
-    (`jaxcal._quality.misfit_scale`); empty without refinement."""
+    "v0", "k1", "k2" (pixels; k1, k2 dimensionless): σ̂² (JᵀJ)⁻¹ with σ̂² from the residuals,
+    plus what the outlines' shared errors add (`outline_px`, `jaxcal.refine.outline`); empty
+    without refinement."""
     cov: Float[Array, "*B n n"]
     """Their covariance, in that order; `(0, 0)` without refinement."""
     fit_excess: Float[Array, "*B V S"]
@@ -84,6 +85,10 @@ class Calibration(eqx.Module):
     variance; ≈ χ² with 2 degrees of freedom for a true sphere image. Above
     `POOR_FIT_THRESHOLD` the image (and the rig) is `POOR_FIT`. 0 for images not used and for
     rigs that were not calibrated."""
+    outline_px: Float[Array, "*B V S"]
+    """The estimated size τ (pixels) of each sphere image's outline error shared by its points
+    (the amplitude of its low-order offsets beyond the point noise, `jaxcal.refine.outline`),
+    which `std` includes; 0 without refinement and for images not used."""
 
     @property
     def parameter_names(self) -> tuple[str, ...]:
@@ -154,6 +159,7 @@ def calibrate_rig(
     q = jnp.where(good[..., None], q, jnp.array([0.0, 0.0, 10.0], dtype))
     dist = jnp.zeros(2, dtype)
     std, cov = {}, jnp.zeros((0, 0), dtype)
+    outline_px = jnp.zeros(status.shape, dtype)
 
     if distortion or refine:
         n_views, n_spheres, n_points = points.shape[:3]
@@ -201,6 +207,8 @@ def calibrate_rig(
             dist = jnp.where(ok, result.dist, dist)
             q = jnp.where(ok, result.q.reshape(q.shape), q)
             cov = jnp.where(ok, result.cov, 0.0)
+            outline = jnp.where(ok & flat_good, safe_sqrt(result.outline_var), 0.0)
+            outline_px = outline.reshape(status.shape)
             std = {name: jnp.sqrt(cov[i, i]) for i, name in enumerate(layout.estimated)}
             # An undetermined focal length explains a slow convergence along its valley: report
             # that first; otherwise a solve that stopped at its step limit is NOT_CONVERGED.
@@ -224,11 +232,6 @@ def calibrate_rig(
     poor = excess > POOR_FIT_THRESHOLD
     status = jnp.where(poor, Status.POOR_FIT, status)
     rig_status = jnp.where(jnp.any(poor), Status.POOR_FIT, rig_status)
-    if refine:
-        # Outline errors shared by an image's points (shading, blur, a dark limb) are not in
-        # σ̂² (JᵀJ)⁻¹: widen it by the images' misfit beyond the point noise (the Birge ratio).
-        cov = cov * misfit_scale(excess, checked, cov.shape[-1])
-        std = {name: jnp.sqrt(cov[i, i]) for i, name in enumerate(std)}
     return Calibration(
         K=K,
         dist=dist,
@@ -240,6 +243,7 @@ def calibrate_rig(
         std=std,
         cov=cov,
         fit_excess=excess,
+        outline_px=outline_px,
     )
 
 

@@ -88,7 +88,9 @@ def focal_profile(
         dist0 = data.dist0
         if layout.distortion:
             dist0 = init_distortion(data.points, data.weight, data.usable, K)[0]
-        result = refine(data._replace(q0=q0, K0=K, dist0=dist0), fixed, max_steps=max_steps)
+        result = refine(
+            data._replace(q0=q0, K0=K, dist0=dist0), fixed, max_steps=max_steps, outline=False
+        )
         ssr = result.rms_px**2 * n_points
         solution = data._replace(q0=result.q, K0=result.K, dist0=result.dist)
         y = jnp.zeros(layout.size + 3 * data.q0.shape[0], dtype)

@@ -25,7 +25,7 @@ import optimistix as optx
 from jaxtyping import Array, Bool, Float
 
 from .._parameters import PARAMETER_NAMES
-from ..geometry.algebra import cholesky_solve_unrolled, safe_div, safe_sqrt
+from ..geometry.algebra import cholesky_solve_unrolled, safe_div, safe_norm, safe_sqrt
 from ..geometry.distortion import distortion_jacobian, to_pixels, undistort
 from ..geometry.ellipse import (
     EllipseFit,
@@ -33,8 +33,10 @@ from ..geometry.ellipse import (
     fit_conic,
     fit_ellipse_geometric,
     fit_frame_inverse,
+    sampson_residuals,
 )
 from ..geometry.sphere import cone_from_conic, cone_matrix, inverse_intrinsics
+from .outline import outline_covariance, outline_modes
 from .solver import ArrowCholesky, LevenbergMarquardt
 
 UNDETERMINED_RELATIVE_STD = 0.05
@@ -226,11 +228,14 @@ class Refinement(NamedTuple):
     q: Float[Array, "M 3"]
     """Sphere centres in radius units."""
     cov: Float[Array, "n n"]
-    """Covariance of `layout.estimated`."""
+    """Covariance of `layout.estimated`, outline errors included (`jaxcal.refine.outline`)."""
     converged: Bool[Array, ""]
     undistorted_ok: Bool[Array, ""]
     rms_px: Float[Array, ""]
     steps: Float[Array, ""]
+    outline_var: Float[Array, " M"]
+    """τ² of every sphere image: the estimated variance (pixels²) of its outline's low-order
+    offsets beyond the point noise; 0 when not estimated."""
 
 
 def prepare(points, weight, usable, q0, K0, dist0) -> RefineData:
@@ -275,12 +280,83 @@ def camera_covariance(y, data: RefineData, layout: Layout) -> Float[Array, "n n"
     complement of the arrow-shaped normal equations), for unit pixel noise."""
     if not layout.size:
         return jnp.zeros((0, 0), data.K0.dtype)
-    jac = jax.jacfwd(residuals)(y, data, layout)
+    return _camera_covariance(jax.jacfwd(residuals)(y, data, layout), data, layout)
+
+
+def _camera_covariance(jac, data: RefineData, layout: Layout, *, internal: bool = False):
+    """`(JᵀJ)⁻¹`'s camera block from the Jacobian: named (default) or in the internal units."""
     schur = ArrowCholesky(n_global=layout.size).init(lx.MatrixLinearOperator(jac), {})[-1]
     eye = jnp.eye(layout.size, dtype=jac.dtype)
     cov_p = jax.vmap(cholesky_solve_unrolled, in_axes=(None, 0))(schur, eye)
+    if internal:
+        return cov_p
     g = named_jacobian(data.K0, layout)
     return g @ cov_p @ g.T
+
+
+def outline_mode_rows(y, data: RefineData, layout: Layout):
+    """The residuals' response to each sphere image's five unit outline modes
+    (`jaxcal.refine.outline.outline_modes`) at the parameters `y`, and each image's residual
+    sum of squares beyond its own ellipse fit.
+
+    **Returns:** `(mode_rows, excess)`: `(M, r, 5)` (r = 5 ellipse residuals, or one per point
+    with `layout.per_point`; 0 for images not used) and `(M,)` pixels².
+    """
+    K, dist, q, _ = _unpack(y, data, layout)
+    m, n = data.points.shape[:2]
+    if layout.per_point:
+        # A point moved by δ along the outline's normal changes its Sampson distance by
+        # |∂r/∂x| δ.
+        def gradient(q_i, points, weight):
+            one = lambda p: jnp.sum(point_residuals(q_i, point_geometry(p, K, dist), weight))  # noqa: E731
+            return jax.grad(one)(points)
+
+        grad = jax.vmap(gradient)(q, data.points, data.weight)
+        modes = jax.vmap(outline_modes)(data.points, data.weight)
+        mode_rows = safe_norm(grad)[:, :, None] * jnp.swapaxes(modes, 1, 2)
+        r = residuals(y, data, layout)[: m * n].reshape(m, n)
+        excess = jnp.sum(r * r, axis=1) - data.fits.ssr_px
+    else:
+        # The whitened ellipse residuals `U (e_pred − e_fit) / scale` move with the fit of the
+        # moved points: `Δe = (JₑᵀJₑ)⁻¹ Jₑᵀ Δr` (Jₑ the points' Sampson Jacobian at the fit,
+        # Δr = scale · u for a unit normal offset u in pixels), so the rows are
+        # `U Δe / scale = U (JₑᵀJₑ)⁻¹ Jₑᵀ u`.
+        def rows(fit, points, weight):
+            x = (points - fit.centroid[None]) * fit.scale
+            _, jac_e = sampson_residuals(fit.ellipse, x[:, 0], x[:, 1])
+            jac_e = jac_e * weight[:, None]
+            jtu = jac_e.T @ outline_modes(points, weight).T  # (5, 5 modes)
+            delta = jax.vmap(cholesky_solve_unrolled, in_axes=(None, 1), out_axes=1)(
+                jac_e.T @ jac_e, jtu
+            )
+            return fit.sqrt_info @ delta
+
+        mode_rows = jax.vmap(rows)(data.fits, data.points, data.weight)
+        r = residuals(y, data, layout)[: 5 * m].reshape(m, 5)
+        excess = jnp.sum(r * r, axis=1)
+    mode_rows = jnp.where(data.usable[:, None, None], mode_rows, 0.0)
+    return mode_rows, jnp.where(data.usable, excess, 0.0)
+
+
+def _outline_error(y, jac, cov_p, data: RefineData, layout: Layout):
+    """τ² and the covariance of `layout.estimated` that outline errors add
+    (`jaxcal.refine.outline`), at the solution `y` with residual Jacobian `jac` and camera
+    covariance `cov_p` (internal units, unit noise)."""
+    m = data.points.shape[0]
+    usable = data.usable.astype(y.dtype)
+    mode_rows, excess = outline_mode_rows(y, data, layout)
+    image_rows = jac[: m * mode_rows.shape[1]].reshape(m, mode_rows.shape[1], -1)
+    count = jnp.sum(usable * (data.fits.count - 5))
+    sigma2 = jnp.sum(jnp.where(data.usable, data.fits.ssr_px, 0.0)) / jnp.maximum(count, 1.0)
+    dof = 2 * jnp.sum(usable) - layout.size
+    p = layout.size
+    spheres = image_rows[:, :, p:].reshape(m, image_rows.shape[1], m, 3)
+    own_sphere = spheres[jnp.arange(m), :, jnp.arange(m)]  # (M, r, 3)
+    tau2, cov_c = outline_covariance(
+        image_rows[:, :, :p], own_sphere, mode_rows, cov_p, excess, data.usable, sigma2, dof
+    )
+    g = named_jacobian(data.K0, layout)
+    return tau2, g @ cov_c @ g.T
 
 
 def refine(
@@ -290,6 +366,7 @@ def refine(
     max_steps: int = 100,
     rtol: float = 1e-6,
     atol: float = 1e-7,
+    outline: bool = True,
 ) -> Refinement:
     """Levenberg–Marquardt refinement of one rig from its linear start.
 
@@ -305,11 +382,13 @@ def refine(
       units; 1e-7 is 1e-4 px at f = 1000, and the step before it was quadratically converged).
       Tighter tolerances reach rounding level, where LM rejects steps at random and a vmapped
       batch runs until its unluckiest rig stops.
+    - `outline`: whether to estimate the outlines' shared error and add its covariance
+      (`jaxcal.refine.outline`); without it `cov` is the point-noise one.
 
     **Returns:**
 
     A `Refinement`; `cov` is σ̂² (JᵀJ)⁻¹ of `layout.estimated` with every sphere free,
-    σ̂² = SSR / (points − parameters).
+    σ̂² = SSR / (points − parameters), plus the outline errors' `τ² X Xᵀ`.
     """
     n_spheres = data.q0.shape[0]
     fn = lambda y, args: residuals(y, data, layout)  # noqa: E731
@@ -331,7 +410,18 @@ def refine(
         ssr = ssr + jnp.sum(jnp.where(data.usable, data.fits.ssr_px, 0.0))
     dof = jnp.maximum(n_points - layout.size - 3 * used, 1.0)
     sigma2 = ssr / dof
-    cov = sigma2 * camera_covariance(y, data, layout)
+    if layout.size:
+        jac = jax.jacfwd(residuals)(y, data, layout)
+        cov_p = _camera_covariance(jac, data, layout, internal=True)
+        g = named_jacobian(data.K0, layout)
+        cov = sigma2 * (g @ cov_p @ g.T)
+        if outline:
+            outline_var, outline_cov = _outline_error(y, jac, cov_p, data, layout)
+            cov = cov + outline_cov
+        else:
+            outline_var = jnp.zeros(data.usable.shape, y.dtype)
+    else:
+        cov, outline_var = jnp.zeros((0, 0), y.dtype), jnp.zeros(data.usable.shape, y.dtype)
     if layout.per_point:
         geometry = jax.vmap(point_geometry, in_axes=(0, None, None))(data.points, K, dist)
         undistorted_ok = jnp.all(geometry.converged | (data.weight == 0))
@@ -339,7 +429,8 @@ def refine(
         undistorted_ok = jnp.array(True)
     rms = jnp.sqrt(ssr / jnp.maximum(n_points, 1.0))
     converged = sol.result == optx.RESULTS.successful
-    return Refinement(K, dist, q, cov, converged, undistorted_ok, rms, sol.stats["num_steps"])
+    steps = sol.stats["num_steps"]
+    return Refinement(K, dist, q, cov, converged, undistorted_ok, rms, steps, outline_var)
 
 
 # --- distortion initialisation: the cone-angle loss (Section III.D) --------------------------

@@ -1,0 +1,116 @@
+"""Outline errors shared by an image's points (`jaxcal.refine.outline`): the modes' residual
+rows against finite differences, τ recovered, and the σ covering the error by Monte Carlo."""
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+import pytest
+
+import jaxcal
+from jaxcal import synth
+from jaxcal.refine.refine import Layout, outline_mode_rows, prepare, residuals
+
+V, S, N = 4, 3, 200
+SIGMA = 0.3
+ENTRY = {"fx": (0, 0), "fy": (1, 1), "u0": (0, 2), "v0": (1, 2)}
+
+
+def _normals_and_modes(points, conics):
+    """Unit normals of the exact conics at the points and the five modes `(…, N, 5)`."""
+    x = np.concatenate([points, np.ones(points.shape[:-1] + (1,))], -1)
+    g = np.einsum("...nc,...cd->...nd", x, conics)[..., :2]
+    normals = g / np.linalg.norm(g, axis=-1, keepdims=True)
+    d = points - points.mean(-2, keepdims=True)
+    phi = np.arctan2(d[..., 1], d[..., 0])
+    modes = np.stack(
+        [np.ones_like(phi), np.cos(phi), np.sin(phi), np.cos(2 * phi), np.sin(2 * phi)], -1
+    )
+    return normals, modes
+
+
+@pytest.mark.parametrize("distortion", [False, True])
+def test_mode_rows_are_the_residuals_derivative(distortion):
+    """Each mode's rows equal the finite-difference change of the residuals (the ellipse fits
+    redone) when the outline is moved along its normal by that mode, at noise-free contours."""
+    dist = jnp.array([-0.2, 0.05]) if distortion else None
+    rig = synth.random_rig(jax.random.PRNGKey(4), 2, 2, 120, dist=dist)
+    m = 4
+    points = np.asarray(rig.points).reshape(m, 120, 2)
+    weight = jnp.ones((m, 120))
+    usable = jnp.ones(m, bool)
+    q0 = jnp.asarray(rig.centres / rig.radii[None, :, None]).reshape(m, 3)
+    layout = Layout.make((), False, False, distortion)
+    dist0 = rig.dist
+    data = prepare(jnp.asarray(points), weight, usable, q0, rig.K, dist0)
+    y = jnp.zeros(layout.size + 3 * m)
+    rows, excess = outline_mode_rows(y, data, layout)
+    assert np.all(np.asarray(excess) < 1e-12)
+    r0 = np.asarray(residuals(y, data, layout))
+    r_per = rows.shape[1]
+    _, modes = _normals_and_modes(points, np.asarray(rig.conics).reshape(m, 3, 3))
+    # Normals of the observed (distorted) outline from its ordered samples' central differences.
+    tangent = np.roll(points, -1, axis=1) - np.roll(points, 1, axis=1)
+    normals = np.stack([tangent[..., 1], -tangent[..., 0]], -1)
+    normals /= np.linalg.norm(normals, axis=-1, keepdims=True)
+    eps = 1e-6
+    for i in range(m):
+        for k in range(5):
+            moved = points.copy()
+            moved[i] += eps * modes[i, :, k, None] * normals[i]
+            moved_data = prepare(jnp.asarray(moved), weight, usable, q0, rig.K, dist0)
+            fd = (np.asarray(residuals(y, moved_data, layout)) - r0)[: m * r_per] / eps
+            fd = fd.reshape(m, r_per)
+            # the orientation of the normal is the residual's own: compare up to sign
+            got = np.asarray(rows[i, :, k])
+            sign = np.sign(np.dot(got, fd[i])) or 1.0
+            np.testing.assert_allclose(sign * got, fd[i], atol=1e-4 * np.abs(fd[i]).max())
+            others = np.delete(fd, i, axis=0)
+            assert np.abs(others).max() < 1e-6  # no other image moves
+
+
+def _with_outline_errors(rigs, tau, seed):
+    """The rigs' contours with every outline offset along its exact normal by five random
+    Fourier amplitudes of standard deviation `tau` (pixels)."""
+    points = np.asarray(rigs.points)
+    normals, modes = _normals_and_modes(points, np.asarray(rigs.conics))
+    a = np.random.default_rng(seed).normal(size=points.shape[:3] + (5,)) * tau
+    offset = np.einsum("...nm,...m->...n", modes, a)
+    return jnp.asarray(points + offset[..., None] * normals)
+
+
+@pytest.fixture(scope="module")
+def monte_carlo():
+    keys = jax.random.split(jax.random.PRNGKey(11), 64)
+    rigs = jax.vmap(lambda k: synth.random_rig(k, V, S, N, noise_px=SIGMA))(keys)
+    out = {}
+    for tau in (0.0, 0.05):
+        cal = jaxcal.calibrate_batch(_with_outline_errors(rigs, tau, 3), rigs.mask, refine=True)
+        ok = (np.asarray(cal.status) == jaxcal.Status.OK) & np.asarray(rigs.ok)
+        z = np.stack(
+            [
+                (np.asarray(cal.K)[:, i, j] - np.asarray(rigs.K)[:, i, j]) / np.asarray(cal.std[p])
+                for p, (i, j) in ENTRY.items()
+            ],
+            -1,
+        )[ok]
+        out[tau] = cal, ok, z
+    return out
+
+
+def test_outline_error_size_recovered(monte_carlo):
+    """τ estimated from the residuals: about the injected 0.05 px, and small without it."""
+    cal, ok, _ = monte_carlo[0.05]
+    tau = np.asarray(cal.outline_px)[ok]
+    assert 0.04 < np.median(tau) < 0.06, np.median(tau)
+    cal0, ok0, _ = monte_carlo[0.0]
+    assert np.median(np.asarray(cal0.outline_px)[ok0]) < 0.01
+
+
+@pytest.mark.parametrize("tau", [0.0, 0.05])
+def test_sigma_covers_the_error(monte_carlo, tau):
+    """RMS of error / σ near 1 with and without outline errors (point noise alone: ~2.1 with
+    them, measured)."""
+    _, ok, z = monte_carlo[tau]
+    assert ok.mean() > 0.9
+    rms = np.sqrt(np.mean(z**2, axis=0))
+    assert np.all(rms < 1.25) and np.all(rms > 0.75), rms
