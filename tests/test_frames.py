@@ -128,7 +128,6 @@ def test_video_skips_empty_and_repeated_frames(ball, calibrated):
     assert run.image_size == SIZE
 
 
-@pytest.mark.xfail(reason="the detector still misses or misfits the ball in some MJPG frames (under work); measured 0.5-1.4 % in fx", strict=False)
 def test_calibrate_from_video(calibrated):
     """Twelve frames of one moving ball calibrate the camera: fx, fy within 1 %."""
     run, _ = calibrated
@@ -149,7 +148,6 @@ def test_detect_frames_lists_skips(ball):
     assert len(images) == len(contours) == 5 and size == SIZE
 
 
-@pytest.mark.xfail(reason="fails on the final tree (too many values to unpack); not yet diagnosed", strict=False)
 def test_locate_from_video(ball):
     path, centres, numbers = ball
     camera = jaxcal.Camera(K=DEMO_K, image_size=SIZE)

@@ -35,6 +35,9 @@ import cv2
 import numpy as np
 
 _ALIGN = np.cos(np.deg2rad(25.0))  # an edge's gradient within 25° of the ellipse normal
+# Largest systematic residual (running median, RMS) of an outline under `small_radius`, px:
+# 0.02-0.08 on the generated small balls, 0.08-0.4 on texture and brick corners.
+SMALL_BIAS_PX = 0.15
 
 
 # --------------------------------------------------------------------------- ellipse helpers
@@ -89,18 +92,28 @@ def _sampson(C, pts):
 
 def _fit_geometric(pts, e0, weights=None, iters=8):
     """Ellipse `(cx, cy, a, b, θ)` minimising `Σ w d²` (d: Sampson distance), Gauss–Newton with
-    a numerical Jacobian on `(cx, cy, log a, log b, θ)`, from `e0`."""
+    a numerical Jacobian and step halving, from `e0`.
+
+    The parameters are the centre and the quadratic form `(x − c)ᵀ M (x − c) = 1`, `M` scaled
+    by the squared radius: unlike `(a, b, θ)` they are not degenerate for a circle, where θ is
+    undetermined and a step in it would be rejected."""
     w = np.ones(len(pts)) if weights is None else weights
     sw = np.sqrt(w)
+    scale2 = max(e0[2], 1.0) ** 2
+    M0 = _ellipse_to_conic(e0)[:2, :2] * scale2
+
+    def conic(p):
+        A = np.array([[p[2], p[3]], [p[3], p[4]]]) / scale2
+        c = p[:2]
+        b = -A @ c
+        return np.array([[A[0, 0], A[0, 1], b[0]], [A[1, 0], A[1, 1], b[1]],
+                         [b[0], b[1], c @ A @ c - 1]])  # fmt: skip
 
     def res(p):
-        return sw * _sampson(_ellipse_to_conic([p[0], p[1], np.exp(p[2]), np.exp(p[3]), p[4]]),
-                             pts)  # fmt: skip
+        return sw * _sampson(conic(p), pts)
 
-    p = np.array([e0[0], e0[1], np.log(e0[2]), np.log(e0[3]), e0[4]], float)
-    steps = np.array([1e-4, 1e-4, 1e-7, 1e-7, 1e-7]) * np.array([1, 1, 1, 1, 1])
-    scale = max(e0[2], 1.0)
-    steps[:2] *= scale
+    p = np.array([e0[0], e0[1], M0[0, 0], M0[0, 1], M0[1, 1]], float)
+    steps = np.array([1e-4 * np.sqrt(scale2)] * 2 + [1e-7] * 3)
     r = res(p)
     for _ in range(iters):
         # Forward differences (half the residual evaluations of central ones; the steps are
@@ -108,14 +121,20 @@ def _fit_geometric(pts, e0, weights=None, iters=8):
         J = np.stack([(res(p + h * np.eye(5)[k]) - r) / h for k, h in enumerate(steps)], -1)
         JtJ = J.T @ J + 1e-12 * np.eye(5)
         step = np.linalg.solve(JtJ + 1e-9 * np.diag(np.diag(JtJ)), -J.T @ r)
-        p_new = p + step
-        r_new = res(p_new)
-        if r_new @ r_new > r @ r:
+        for _ in range(4):
+            p_new = p + step
+            pd = p_new[2] > 0 and p_new[2] * p_new[4] > p_new[3] ** 2
+            r_new = res(p_new) if pd else None
+            if pd and np.all(np.isfinite(r_new)) and r_new @ r_new <= r @ r:
+                break
+            step = 0.5 * step
+        else:
             break
         p, r = p_new, r_new
         if np.max(np.abs(step[:2])) < 1e-5 and np.max(np.abs(step[2:])) < 1e-8:
             break
-    return np.array([p[0], p[1], np.exp(p[2]), np.exp(p[3]), p[4]])
+    e = _conic_to_ellipse(conic(p))
+    return e if e is not None else np.full(5, np.nan)
 
 
 def _conics_through_5(pts):
@@ -324,6 +343,28 @@ def _local_weights(r, scale):
     return w, noise
 
 
+def _isolated(index, n, keep, min_run):
+    """Which kept points lie on short arcs: `index` `(N,)` the normal (of `n` around the
+    outline) each point was found on, `keep` `(N,)` whether it is kept. Kept points on
+    consecutive normals (gaps of at most one normal, wrapping round) form an arc; those on
+    arcs of fewer than `min_run` points are isolated: edges of texture or of a dark wall that
+    happen to cross the ellipse, not the silhouette, which is a continuous curve."""
+    k = np.nonzero(keep)[0]
+    out = np.zeros(len(index), bool)
+    if len(k) == 0:
+        return out
+    gaps = np.diff(np.r_[index[k], index[k[0]] + n]) > 2  # gap after each kept point
+    if not gaps.any():
+        return out
+    # Arcs between gaps, starting after the first gap (so that the wrap-round arc is one).
+    start = int(np.argmax(gaps)) + 1
+    order = np.roll(np.arange(len(k)), -start)
+    arc = np.cumsum(np.r_[0, gaps[order][:-1]])
+    sizes = np.bincount(arc)
+    out[k[order]] = sizes[arc] < min_run
+    return out
+
+
 def _refine(grads, e, threshold, params):
     """Sub-pixel iterations on ellipse `e`.
 
@@ -358,10 +399,13 @@ def _refine(grads, e, threshold, params):
         off = peak[np.arange(n), j]
         edge = base + off[:, None] * nrm
         pts = edge[has]
+        index = np.nonzero(has)[0]
         # Reweighted fits on this point set, the robust scale shrinking with the residuals.
         for _ in range(2):
             r = _sampson(_ellipse_to_conic(e), pts)
             w, noise = _local_weights(r, scale)
+            if it >= 2:  # once the ellipse is near: the silhouette's continuous arcs only
+                w[_isolated(index, n, w > 0, params["min_arc"])] = 0.0
             if (w > 0).sum() < 8:
                 return None
             e_new = _fit_geometric(pts, e, w, iters=3)
@@ -374,9 +418,19 @@ def _refine(grads, e, threshold, params):
                 scale = min(1.0, max(1.4826 * np.median(np.abs(r[w > 0])), 0.1))
         if it >= 3 and moved < 1e-3:
             break
-    r = _sampson(_ellipse_to_conic(e), pts)
-    w, noise = _local_weights(r, scale)
-    return e, pts, w, noise, n
+    # Isolated points (short arcs) out, and the ellipse refitted to the continuous arcs; they
+    # still count as support of the outline (`isolated`: how many lie within 1 px).
+    for final in (False, True):
+        r = _sampson(_ellipse_to_conic(e), pts)
+        w, noise = _local_weights(r, scale)
+        alone = _isolated(index, n, w > 0, params["min_arc"])
+        w[alone] = 0.0
+        if (w > 0).sum() < 8:
+            return None
+        if not final:
+            e = _fit_geometric(pts, e, w, iters=3)
+    isolated = int((alone & (np.abs(r) < params["inlier_px"])).sum())
+    return e, pts, w, noise, n, isolated
 
 
 def _step_bases(offsets, centres, widths):
@@ -461,29 +515,48 @@ def _fit_candidate(grads, circle, threshold, rng, params):
     out = _refine(grads, e, threshold, params)
     if out is None:
         return None
-    e, pts, w, noise, n_normals = out
+    e, pts, w, noise, n_normals, isolated = out
     if not _plausible(e, params):
         return None
 
     def verified(e, pts, w, noise):
         res = _sampson(_ellipse_to_conic(e), pts)
         inlier = (w > 0) & (np.abs(res) < params["inlier_px"])
-        coverage = inlier.sum() / n_normals
-        ok = coverage >= params["min_coverage"] and noise <= params["max_spread_px"]
-        return ok, inlier, coverage
+        coverage = (inlier.sum() + isolated) / n_normals
+        # The systematic part of the residuals: their running median along the outline (the
+        # silhouette of a sphere is an ellipse, so it is ~0; an ellipse through part of the
+        # silhouette and part of an occluder's or terminator's edge, or through bricks, bends
+        # away from them over whole arcs).
+        r_in = res[inlier]
+        bias = float(np.sqrt(np.mean(_rolling_median(r_in, 9) ** 2))) if len(r_in) >= 16 else 0.0
+        ok = (coverage >= params["min_coverage"] and noise <= params["max_spread_px"]
+              and bias <= max(params["max_bias_px"], 0.0025 * np.sqrt(e[2] * e[3])))  # fmt: skip
+        if e[3] < params["small_radius"]:
+            # Small outlines are easily made of texture or brick corners: stricter limits.
+            ok = ok and (coverage >= params["small_coverage"]
+                         and noise <= params["small_spread_px"]
+                         and bias <= SMALL_BIAS_PX)  # fmt: skip
+        return ok, inlier, coverage, bias
 
-    ok, inlier, coverage = verified(e, pts, w, noise)
-    if not ok or _not_a_ball(grads, e, params["min_shading"]):
+    ok, inlier, coverage, bias = verified(e, pts, w, noise)
+    if not ok:
         return None
+    if _not_a_ball(grads, e, params["min_shading"]):
+        # Kept aside: a partial outline of the same shadow or disc must not pass either.
+        return {"ellipse": e, "points": pts[inlier], "coverage": coverage, "rejected": True}
     if params["profile"]:
         out = _profile_correct(grads, e, pts, w, params)
         if out is None:
             return None
         e, pts, w, noise = out
-        ok, inlier, coverage = verified(e, pts, w, noise)
+        ok, inlier, coverage, bias = verified(e, pts, w, noise)
         if not ok:
             return None
-    return {"ellipse": e, "points": pts[inlier], "coverage": coverage, "spread": noise}
+    # Returned: the inliers within 4 × the spread (at least 0.3 px) of the ellipse, the
+    # confident silhouette (the ends of arcs next to an occluder scatter more).
+    close = np.abs(_sampson(_ellipse_to_conic(e), pts)) < max(0.3, 4.0 * noise)
+    return {"ellipse": e, "points": pts[inlier & close], "coverage": coverage, "spread": noise,
+            "bias": bias}
 
 
 def _profile_correct(grads, e, pts, w, params):
@@ -552,20 +625,38 @@ def _ring_texture(grads, e, lo, hi):
 
 
 def _not_a_ball(grads, e, min_shading):
-    """Whether the verified outline `e` is a cast shadow (`_cast_shadow`) or a flat painted
-    disc: a ball's brightness varies over its image with the shading (the smooth model of
-    `_ring_texture` inside the outline spans at least 15 % of its median brightness on the
-    generated and rendered balls tried, dark ones included), a disc's is uniform (under 2 %).
-    Discs whose smooth brightness spans less than `min_shading` × the median are rejected."""
+    """Whether the verified outline `e` is a flat painted disc, a patch of textured wall or a
+    cast shadow (`_cast_shadow`).
+
+    - A ball's brightness varies over its image with the shading (the smooth model of
+      `_ring_texture` inside the outline spans at least 15 % of its median brightness on the
+      generated and rendered balls tried, dark ones included), a disc's is uniform (under
+      2 %): discs whose smooth brightness spans less than `min_shading` × the median are
+      rejected.
+    - A circle fitted through the edges of bricks, tiles or texture encloses a patch of the
+      same wall: inside and outside look alike. Where both rings are textured (over
+      1.5 × max(σ, 1) grey levels, σ the pixel noise), their textures within a factor 2 of
+      each other and their median brightnesses within a factor 1.25, the outline is
+      rejected. A ball differs from its surroundings in one or the other (on the generated
+      and rendered scenes tried no ball is within both bands; a real exercise ball with a
+      printed pattern is textured like the wall behind it but 2–3 × brighter).
+    """
     inner = _ring_texture(grads, e, 0.55, 0.85)
     if inner is None:
         return False
     if inner[2] < min_shading * max(inner[1], 1.0):
         return True
-    return _cast_shadow(grads, e, inner)
+    outer = _ring_texture(grads, e, 1.15, 1.45)
+    if outer is None:
+        return False
+    gate = 1.5 * max(grads.noise, 1.0)
+    if (inner[0] > gate and outer[0] > gate and 0.5 < inner[0] / outer[0] < 2.0
+            and 0.8 < inner[1] / max(outer[1], 1.0) < 1.25):  # fmt: skip
+        return True
+    return _cast_shadow(grads, e, inner, outer)
 
 
-def _cast_shadow(grads, e, inner=None):
+def _cast_shadow(grads, e, inner=None, outer=None):
     """Whether the outline `e` looks like a cast shadow on a textured surface rather than a
     sphere: inside it the surface's texture goes on, only darker.
 
@@ -582,7 +673,8 @@ def _cast_shadow(grads, e, inner=None):
     """
     if inner is None:
         inner = _ring_texture(grads, e, 0.55, 0.85)
-    outer = _ring_texture(grads, e, 1.15, 1.45)
+    if outer is None:
+        outer = _ring_texture(grads, e, 1.15, 1.45)
     if inner is None or outer is None:
         return False
     (t_in, b_in, _), (t_out, b_out, _) = inner, outer
@@ -641,6 +733,33 @@ def _proposals(gray, params):
     return np.concatenate(out) if out else np.zeros((0, 3))
 
 
+def _drop_nested(found, rejected=()):
+    """The verified outlines less those nested in another, or in (or around) one of the
+    `rejected` outlines (cast shadows, flat discs and wall patches: `_not_a_ball`).
+
+    An outline whose supported points lie mostly (over half) inside or on (within 1 px of)
+    another's ellipse, a fifth of them or more *on* it, is a second outline of one sphere:
+    an ellipse through part of the silhouette and part of a shading terminator, a
+    highlight's edge or an occluder's edge. Of such a pair the one with the smaller
+    `coverage` (supported fraction of its ellipse) goes. A nearer sphere in front of a
+    farther one lies inside the farther one's ellipse but shares at most the two points
+    where the outlines cross, so both stay.
+    """
+
+    def nested(a, b):
+        d = _sampson(_ellipse_to_conic(b["ellipse"]), a["points"])
+        return np.mean(d < 1.0) > 0.5 and np.mean(np.abs(d) < 1.0) >= 0.2
+
+    found = [f for f in found
+             if not any(nested(f, g) or nested(g, f) for g in rejected)]  # fmt: skip
+    order = sorted(range(len(found)), key=lambda i: -found[i]["coverage"])
+    kept = []
+    for i in order:
+        if not any(nested(found[i], found[k]) or nested(found[k], found[i]) for k in kept):
+            kept.append(i)
+    return [found[i] for i in sorted(kept)]
+
+
 # --------------------------------------------------------------------------- public API
 def _as_image(image):
     if not isinstance(image, np.ndarray):
@@ -683,6 +802,10 @@ def detect_spheres(
     inlier_px: float = 1.0,
     min_coverage: float = 0.5,
     max_spread_px: float = 0.4,
+    max_bias_px: float | None = None,
+    small_radius: float = 15.0,
+    small_coverage: float = 0.7,
+    small_spread_px: float = 0.15,
     max_aspect: float = 2.0,
     min_shading: float = 0.05,
 ) -> list[np.ndarray]:
@@ -695,7 +818,9 @@ def detect_spheres(
     - `max_spheres`: keep at most this many (those with the longest supported outline), or
       None for all found.
     - `min_radius`, `max_radius`: limits on the sphere images' semi-minor and semi-major axes
-      in pixels (default maximum: half the image diagonal).
+      in pixels (default 15; default maximum: half the image diagonal). Radii down to 9 px
+      work with `min_radius=9` (the small-outline limits below then guard against texture),
+      but the radius bands of the proposals shift and some larger balls are fitted worse.
     - `sigma`: Gaussian smoothing before differentiation, pixels. Larger resists noise and
       texture; smaller keeps the edge sharp.
     - `min_coverage`: fraction of the outline that must be supported by silhouette edges (the
@@ -703,6 +828,19 @@ def detect_spheres(
     - `max_aspect`: largest accepted ratio of the ellipse's axes.
     - `inlier_px`: distance to the fitted ellipse within which an edge point is kept, pixels.
     - `max_spread_px`: largest accepted robust residual (1.4826 × MAD) of the kept points.
+    - `max_bias_px`: largest accepted systematic residual of the kept points (RMS of their
+      running median along the outline, px), or 0.25 % of the radius √(ab) if larger; None
+      (default) for no limit. An ellipse through part of the silhouette and part of
+      another edge (a terminator, an occluder) gives 0.3–0.6 px, a good fit 0.02–0.1 px on
+      the generated scenes; lens distortion, JPEG and real balls give more (up to 0.25 px on
+      the MJPG frames of a rendered 50 px ball, 0.39 px on a real 200 px ball).
+    - `small_radius`, `small_coverage`, `small_spread_px`: outlines whose semi-minor axis is
+      under `small_radius` px (default 15) must have at least `small_coverage` (default 0.7)
+      of the outline supported, a spread under `small_spread_px` (default 0.15) and a
+      systematic residual under 0.15 px (`SMALL_BIAS_PX`): small circles are easily made of
+      texture or brick corners (on those: coverage 0.5–0.66, spread 0.05–0.38, systematic
+      residual 0.08–0.39; on the generated balls of radius 10–15: coverage ≥ 0.71, spread
+      ≤ 0.08, systematic residual ≤ 0.08).
     - `min_contrast`: smallest edge strength considered, in grey levels per pixel of 255; None
       for 6 × the gradient noise estimated from the image (Immerkær), at least 1.
     - `seed`: seed of the RANSAC sampler (the result is deterministic; each proposal draws
@@ -740,12 +878,17 @@ def detect_spheres(
         "max_aspect": float(max_aspect),
         "inlier_px": float(inlier_px),
         "max_spread_px": float(max_spread_px),
+        "max_bias_px": np.inf if max_bias_px is None else float(max_bias_px),
+        "small_radius": float(small_radius),
+        "small_coverage": float(small_coverage),
+        "small_spread_px": float(small_spread_px),
         "trials": 300,
         "proposals": int(proposals),
         "min_shading": float(min_shading),
         "iterations": 6,
         "spacing": 1.0,
         "max_normals": 2048,
+        "min_arc": 6,
         "outermost": outermost,
         "profile": True,
         "profile_half": 4.0,
@@ -761,7 +904,7 @@ def detect_spheres(
         threshold = max(1.0, 6.0 * noise * grads.gain * np.sqrt(1 if img.ndim == 2 else 3))
     else:
         threshold = float(min_contrast)
-    found = []
+    found, rejected = [], []
     tried = []
     for circle in _proposals(gray, params):
         if any(np.array_equal(circle, c) for c in tried):
@@ -777,6 +920,9 @@ def detect_spheres(
         fit = _fit_candidate(grads, circle, threshold, rng, params)
         if fit is None:
             continue
+        if fit.get("rejected"):
+            rejected.append(fit)
+            continue
         dup = [i for i, f in enumerate(found)
                if np.hypot(*(fit["ellipse"][:2] - f["ellipse"][:2]))
                < 0.5 * min(fit["ellipse"][3], f["ellipse"][3])]  # fmt: skip
@@ -789,6 +935,7 @@ def detect_spheres(
                 found = [f for i, f in enumerate(found) if i not in dup] + [fit]
             continue
         found.append(fit)
+    found = _drop_nested(found, rejected)
     if max_spheres is not None:
         # The best supported: the most silhouette (edge points, i.e. arc length in pixels).
         found = sorted(found, key=lambda f: -len(f["points"]))[: int(max_spheres)]
