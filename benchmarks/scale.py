@@ -1,10 +1,12 @@
 """Scale: calibrate_batch on 1 and 2 devices, and a study against in-memory calibrate_batch.
 
     python benchmarks/scale.py [--rigs 1000000] [--chunk 4096] [--memory-rigs 16384]
-                               [--device-rigs 4096] [--repeats 3]
+                               [--device-rigs 4096] [--refine-rigs 1024] [--repeats 3]
+                               [--devices-only]
 
-Prints (a) the ratio of `calibrate_batch`'s rate on 2 CPU devices to 1 (a process started with
-`XLA_FLAGS=--xla_force_host_platform_device_count=2`, the two cases interleaved, medians);
+Prints (a) the ratio of `calibrate_batch`'s rate on 2 CPU devices to 1, linear path and
+`refine=True` (a process started with `XLA_FLAGS=--xla_force_host_platform_device_count=2`,
+the two cases interleaved, medians of the walls and of the per-pair ratios);
 (b) a study of `--rigs` rigs (`jaxcal.studies.run`, default rig: 3 views × 3 spheres × 200
 points, σ 0.5 px, ICP, float64) with its rate and peak RSS, against in-memory generation
 (`random_rig` in the study's blocks) and `calibrate_batch` of `--memory-rigs` rigs, each case
@@ -61,8 +63,9 @@ def _rigs(n: int, chunk: int):
     return points, times
 
 
-def case_devices(n: int, chunk: int, repeats: int) -> dict:
-    """calibrate_batch on devices[:1] and devices[:2], interleaved (needs 2 host devices)."""
+def case_devices(n: int, chunk: int, repeats: int, refine: int = 0) -> dict:
+    """calibrate_batch (`refine`: with the refinement) on devices[:1] and devices[:2],
+    interleaved (needs 2 host devices)."""
     import inspect
 
     jax = _jax()
@@ -75,6 +78,7 @@ def case_devices(n: int, chunk: int, repeats: int) -> dict:
 
     def call(k):
         kwargs = {"devices": cases[k]} if sharded else {}
+        kwargs["refine"] = bool(refine)
         return lambda: jax.block_until_ready(jaxcal.calibrate_batch(points, **kwargs).K)
 
     for k in cases:
@@ -96,6 +100,9 @@ def case_devices(n: int, chunk: int, repeats: int) -> dict:
         "cpu_per_wall_2": med[2][1] / med[2][0],
         "walls_1": [t[0] for t in times[1]],
         "walls_2": [t[0] for t in times[2]],
+        "pair_ratio": float(
+            np.median([a[0] / b[0] for a, b in zip(times[1], times[2], strict=True)])
+        ),
     }
 
 
@@ -146,7 +153,9 @@ def main() -> None:
     parser.add_argument("--chunk", type=int, default=4096, help="rigs per study chunk")
     parser.add_argument("--memory-rigs", type=int, default=16384, help="in-memory batch")
     parser.add_argument("--device-rigs", type=int, default=4096, help="batch of the 1-vs-2 test")
+    parser.add_argument("--refine-rigs", type=int, default=1024, help="batch, refine=True")
     parser.add_argument("--repeats", type=int, default=3, help="repeats of the 1-vs-2 test")
+    parser.add_argument("--devices-only", action="store_true", help="only (a)")
     parser.add_argument("--case", nargs="+", help=argparse.SUPPRESS)
     args = parser.parse_args()
     if args.case:
@@ -160,20 +169,25 @@ def main() -> None:
     load = os.getloadavg()[0]
     print(f"{os.cpu_count()} CPU cores, load average {load:.1f}", flush=True)
     env = {**os.environ, "XLA_FLAGS": f"{HOST_DEVICES}=2"}
-    d = _child("devices", args.device_rigs, args.chunk, args.repeats, env=env)
-    what = (
-        "calibrate_batch(devices=...)"
-        if d["sharded"]
-        else ("calibrate_batch has no devices argument: the same call twice")
-    )
-    print(
-        f"(a) {args.device_rigs} rigs, {what}: 1 device {d['rate_1']:,.0f} rigs/s (CPU/wall "
-        f"{d['cpu_per_wall_1']:.2f}), 2 devices {d['rate_2']:,.0f} rigs/s (CPU/wall "
-        f"{d['cpu_per_wall_2']:.2f}): ratio {d['rate_2'] / d['rate_1']:.2f}; per CPU-second "
-        f"{d['rate_1'] / d['cpu_per_wall_1']:,.0f} and {d['rate_2'] / d['cpu_per_wall_2']:,.0f} "
-        "rigs (a ratio above 1 needs a second free core: CPU/wall near 2)",
-        flush=True,
-    )
+    for refine, n_dev in ((0, args.device_rigs), (1, args.refine_rigs)):
+        d = _child("devices", n_dev, args.chunk, args.repeats, refine, env=env)
+        what = (
+            "calibrate_batch(devices=...)"
+            if d["sharded"]
+            else ("calibrate_batch has no devices argument: the same call twice")
+        )
+        print(
+            f"(a) {n_dev} rigs, {'refine=True' if refine else 'linear'}, {what}: 1 device "
+            f"{d['rate_1']:,.0f} rigs/s (CPU/wall {d['cpu_per_wall_1']:.2f}), 2 devices "
+            f"{d['rate_2']:,.0f} rigs/s (CPU/wall {d['cpu_per_wall_2']:.2f}): ratio "
+            f"{d['rate_2'] / d['rate_1']:.2f} (median of the pairs' {d['pair_ratio']:.2f}); per "
+            f"CPU-second {d['rate_1'] / d['cpu_per_wall_1']:,.0f} and "
+            f"{d['rate_2'] / d['cpu_per_wall_2']:,.0f} rigs (a ratio above 1 needs a second "
+            "free core: CPU/wall near 2)",
+            flush=True,
+        )
+    if args.devices_only:
+        return
     m = _child("memory", args.memory_rigs, args.chunk)
     s = _child("study", args.rigs, args.chunk)
     n_m, n_s = args.memory_rigs, args.rigs

@@ -438,10 +438,12 @@ def calibrate_batch(
 
     The rig axis is spread over `devices` (default every local device: `jax.local_devices()`;
     on a CPU run with `XLA_FLAGS=--xla_force_host_platform_device_count=N` for N devices): the
-    batch is padded to a multiple of devices × `chunk`, placed with
-    `NamedSharding(Mesh(devices, ("rigs",)), P("rigs"))`, and every device runs its chunks in a
-    compiled `shard_map` (calls of 8 chunks per device, then of one: two compilations per
-    rig shape). Results are bit-identical to one device.
+    batch is padded to a multiple of devices × `chunk`, each device runs its contiguous block
+    through the same single-device compiled `vmap` of `chunk` rigs (one compilation per
+    device), and the results form one array sharded along "rigs"
+    (`NamedSharding(Mesh(devices, ("rigs",)), P("rigs"))`), the pad dropped. Results are
+    bit-identical to one device (a program partitioned over devices by XLA differs in the last
+    bits, enough to move where a refinement stops).
     """
     constraints = check_options(method, planes, constraints)
     pts, m = as_points(points, mask, batch=True)

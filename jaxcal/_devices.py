@@ -1,12 +1,18 @@
 """The rig axis of a batch over every local device, in fixed chunks.
 
-A batch of rigs is padded (with copies of its last rig) to a multiple of `devices × chunk`,
-placed on a 1-D mesh `("rigs",)` with `NamedSharding(mesh, P("rigs"))`, and run by a
-compiled `shard_map`: every device maps its shard through the same compiled `vmap` of `chunk`
-rigs (`lax.map` over the `(n / chunk, chunk)` reshaped shard), `CALL_CHUNKS` chunks per device
-a call, then one chunk a call for the rest. The per-chunk program is the same whatever the
-batch and the number of devices, so every rig's result is bit-identical to a batch of one on
-one device; the pad is dropped.
+A batch of rigs is padded (with copies of its last rig) to a multiple of `devices × chunk`
+and split into one contiguous block per device; every device maps its block through the same
+compiled single-device `vmap` of `chunk` rigs, one chunk a call. Each device's results become
+its shard of one array with `NamedSharding(Mesh(devices, ("rigs",)), P("rigs"))`, and the pad
+is dropped. Every chunk runs the same program whatever the batch and the number of devices, so
+every rig's result is bit-identical to a batch of one on one device. The calls are dispatched
+from the calling thread: GPUs run concurrently; CPU host devices take turns (the CPU client runs
+a program on the thread that dispatches it).
+
+Not a program partitioned over the mesh (`shard_map`, or `jit` with sharded inputs): XLA
+compiles those through its SPMD pipeline, whose code differs from the single-device program's
+in the last bits, which moves the refinement's stopping point (relative differences ~1e-11 in
+float64). The price of one program per device is one compilation per device.
 
 On a CPU, JAX sees one device unless told otherwise: `XLA_FLAGS=
 --xla_force_host_platform_device_count=N` (set before JAX starts) makes N host devices, one
@@ -25,10 +31,6 @@ from jax.sharding import Mesh, NamedSharding
 from jax.sharding import PartitionSpec as P
 
 HOST_DEVICE_FLAG = "--xla_force_host_platform_device_count"
-
-CALL_CHUNKS = 8
-"""Chunks per device in one compiled call of `map_rigs`. A batch runs as calls of 8 chunks
-per device, then single chunks: two compilations per rig shape, whatever the batch size."""
 
 
 def default_host_devices(count: int | None = None) -> bool:
@@ -93,50 +95,58 @@ def map_rigs(
 
     **Returns:**
 
-    `fn`'s output with a leading rig axis `B`.
+    `fn`'s output with a leading rig axis `B`, sharded along `rigs` over the devices.
     """
     mesh = rig_mesh(devices)
+    devices = list(mesh.devices.flat)
     n_rigs = jax.tree.leaves(per_rig)[0].shape[0]
-    shared = jax.tree.map(lambda x: jax.device_put(x, NamedSharding(mesh, P())), shared)
     options = tuple(sorted((options or {}).items()))
-    if chunk is None:
-        per_device = -(-n_rigs // mesh.size)
-        calls = [(0, per_device)]
-    else:
-        n_chunks = -(-n_rigs // (mesh.size * chunk))  # per device
-        many, few = divmod(n_chunks, CALL_CHUNKS)
-        calls = [(i * CALL_CHUNKS, CALL_CHUNKS) for i in range(many)]
-        calls += [(many * CALL_CHUNKS + i, 1) for i in range(few)]
-        calls = [(start * chunk, length * chunk) for start, length in calls]
-    if mesh.size == 1 and chunk is None:
+    if not n_rigs:
         return _vmapped(per_rig, shared, fn, options)
+    if any(isinstance(x, jax.core.Tracer) for x in jax.tree.leaves((per_rig, shared))):
+        # Traced (under the caller's `jit` or `eval_shape`): the same chunks, placed by the
+        # caller's program rather than by device.
+        mesh = rig_mesh(devices[:1])
+        devices = [None]
+    per_device = -(-n_rigs // mesh.size)  # rigs
+    if chunk is not None:
+        per_device = -(-per_device // chunk) * chunk
+    size = per_device if chunk is None else chunk
+    # Every device runs its contiguous block of rigs, `size` at a time, through the same
+    # single-device program (`_vmapped`): the same compiled code on every device, hence the
+    # same bits as one device. (A program partitioned over the mesh — `shard_map`, or `jit`
+    # with sharded inputs — is compiled by XLA's SPMD pipeline, whose code differs from the
+    # single-device program's in the last bits, enough to move the refinement's stopping
+    # point.) The calls are dispatched from this thread, device after device: asynchronous on
+    # a GPU; a CPU device runs a program on the dispatching thread, so host devices take
+    # turns (one host thread a device deadlocked the CPU client on the second batch).
+    shards = []
+    for d, device in enumerate(devices):
+        lo = d * per_device
+        block = jax.tree.map(lambda x, lo=lo: _padded(x, lo, lo + per_device), per_rig)
+        common = shared
+        if device is not None:
+            block, common = jax.device_put((block, shared), device)
+        parts = [
+            _vmapped(jax.tree.map(lambda x, i=i: x[i : i + size], block), common, fn, options)
+            for i in range(0, per_device, size)
+        ]
+        shards.append(_concatenated(parts))
     if mesh.size == 1:
-        # One device: the compiled `vmap` of one chunk, called chunk by chunk (no shard_map:
-        # under it, `lax.map` over the optimistix solves of the distortion start fails to
-        # trace), the same per-chunk program as on several devices' blocks.
-        return _chunked(fn, per_rig, shared, options, chunk, n_rigs)
-    parts = []
-    for start, length in calls:  # in rigs per device
-        lo, hi = start * mesh.size, (start + length) * mesh.size
-        part = jax.tree.map(lambda x, lo=lo, hi=hi: _placed(x, lo, hi, mesh), per_rig)
-        parts.append(_sharded(part, shared, fn, options, mesh, chunk))
-    if len(parts) == 1:
-        out = parts[0]
+        out = shards[0]
     else:
-        out = jax.tree.map(lambda *xs: jnp.concatenate(xs), *parts)
+        sharding = NamedSharding(mesh, P("rigs"))
+        out = jax.tree.map(
+            lambda *xs: jax.make_array_from_single_device_arrays(
+                (mesh.size * xs[0].shape[0], *xs[0].shape[1:]), sharding, xs
+            ),
+            *shards,
+        )
     return jax.tree.map(lambda x: x[:n_rigs], out)
 
 
-def _chunked(fn, per_rig, shared, options, chunk: int, n_rigs: int):
-    """`fn` over the rigs of one device, `chunk` rigs per call of one compiled `vmap`."""
-    n_chunks = -(-n_rigs // chunk)
-    parts = []
-    for i in range(n_chunks):
-        lo, hi = i * chunk, (i + 1) * chunk
-        part = jax.tree.map(lambda x, lo=lo, hi=hi: _padded(x, lo, hi), per_rig)
-        parts.append(_vmapped(part, shared, fn, options))
-    out = parts[0] if len(parts) == 1 else jax.tree.map(lambda *xs: jnp.concatenate(xs), *parts)
-    return jax.tree.map(lambda x: x[:n_rigs], out)
+def _concatenated(parts):
+    return parts[0] if len(parts) == 1 else jax.tree.map(lambda *xs: jnp.concatenate(xs), *parts)
 
 
 @functools.partial(jax.jit, static_argnames=("fn", "options"))
@@ -151,27 +161,3 @@ def _padded(x, lo: int, hi: int):
     if pad:
         part = jnp.concatenate([part, jnp.repeat(x[-1:], pad, axis=0)])
     return part
-
-
-def _placed(x, lo: int, hi: int, mesh: Mesh):
-    """Rigs `lo:hi` of `x`, padded with copies of its last rig, on the mesh along `rigs`."""
-    return jax.device_put(_padded(x, lo, hi), NamedSharding(mesh, P("rigs")))
-
-
-@functools.partial(jax.jit, static_argnames=("fn", "options", "mesh", "chunk"))
-def _sharded(per_rig, shared, fn, options, mesh, chunk):
-    one = jax.vmap(functools.partial(fn, **dict(options)), in_axes=(0, None))
-
-    def local(args, shared):
-        if chunk is None:
-            return one(args, shared)
-        n = jax.tree.leaves(args)[0].shape[0]
-        blocks = jax.tree.map(lambda x: x.reshape(n // chunk, chunk, *x.shape[1:]), args)
-        # By hand rather than `lax.map(..., batch_size=chunk)`, which fails on outputs of
-        # zero size (the linear path's empty `cov`).
-        out = jax.lax.map(lambda a: one(a, shared), blocks)
-        return jax.tree.map(lambda x: x.reshape(n, *x.shape[2:]), out)
-
-    return jax.shard_map(
-        local, mesh=mesh, in_specs=(P("rigs"), P()), out_specs=P("rigs"), check_vma=False
-    )(per_rig, shared)

@@ -105,20 +105,7 @@ def results(tmp_path_factory):
         return dict(data), here
 
 
-@pytest.mark.parametrize(
-    "refine",
-    [
-        False,
-        pytest.param(
-            True,
-            marks=pytest.mark.xfail(
-                reason="several devices: shard_map with lax.map does not yet trace the "
-                "optimistix solves of the refinement",
-                strict=False,
-            ),
-        ),
-    ],
-)
+@pytest.mark.parametrize("refine", [False, True])
 def test_two_devices_bit_identical_to_one(results, refine):
     """Two devices and this one-device process: the same bits for every field of every rig,
     the bad rigs' statuses included."""
@@ -140,7 +127,6 @@ def test_two_devices_odd_batch_sizes(results):
             np.testing.assert_array_equal(two[f"odd{n}{name}"], x[idx], err_msg=name)
 
 
-@pytest.mark.xfail(reason="several devices: shard_map with lax.map does not yet trace the optimistix solves of the refinement (pytree does not match out_structure); one device runs the chunks directly", strict=False)
 def test_cameras_two_devices_bit_identical_to_one(results):
     """`calibrate_cameras_batch` on two devices and on one: the same bits."""
     two, here = results
@@ -175,16 +161,14 @@ def test_default_host_devices(monkeypatch):
     assert os.environ["XLA_FLAGS"] == f"{_devices.HOST_DEVICE_FLAG}=4"
 
 
-@pytest.mark.xfail(
-    strict=True,
-    reason="`import jaxcal` starts JAX (module-level jnp constants, e.g. in geometry/ellipse.py), "
-    "so the CLI's main() is too late to set XLA_FLAGS",
-)
 def test_cli_sets_host_devices():
-    """`python -m jaxcal` (a fresh process without XLA_FLAGS) sees one device a core."""
+    """`python -m jaxcal` (a fresh process without XLA_FLAGS) sees one device a core: importing
+    jaxcal does not start JAX's backend, so the command's `main` can still set the flag."""
     code = (
-        "import os, sys, jax\n"
-        "from jaxcal.cli import main as m\n"
+        "import importlib, sys, jax\n"
+        "from jax._src import xla_bridge\n"
+        "m = importlib.import_module('jaxcal.cli.main')  # the module; jaxcal.cli.main is main\n"
+        "assert not xla_bridge.backends_are_initialized(), 'import jaxcal started JAX'\n"
         "m._COMMANDS[sys.argv[1]] = lambda args: print(len(jax.devices())) or 0\n"
         "sys.exit(m.main([sys.argv[1], *sys.argv[2:]]))\n"
     )

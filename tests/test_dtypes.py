@@ -102,11 +102,6 @@ def rigs32():
     return out
 
 
-@pytest.mark.xfail(
-    reason="needs a rounding-aware stop in the LM solver, which was left out: it changed the "
-    "termination checked by tests/test_solver.py",
-    strict=False,
-)
 @pytest.mark.parametrize("sigma", [0.1, 0.5])
 def test_float32_refinement_converges_to_the_float64_minimum(rigs32, sigma):
     """float32 refinement ends OK (rounding-aware stop) wherever float64 does, within a tenth

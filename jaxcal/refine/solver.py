@@ -2,7 +2,9 @@
 
 `ArrowCholesky`, a lineax solver for least-squares problems whose normal equations are
 arrow-shaped, and `RoundingAwareTrustRegion`, which accepts steps whose predicted gain is at
-rounding level so that the solve terminates instead of rejecting them forever.
+rounding level so that the solve terminates instead of rejecting them forever; such a step,
+once within the tolerance in the parameters, also ends the solve (`LevenbergMarquardt.step`),
+where the Cauchy test on the residuals cannot pass for their rounding noise (float32).
 
 Bundle adjustment's structure: `g` global parameters followed by `M` blocks of `b` parameters,
 where each residual depends on the globals and at most one block. Then `JᵀJ` (plus LM's
@@ -102,10 +104,10 @@ class RoundingAwareTrustRegion(optx.ClassicalTrustRegion):
         # problem's damping rows to float64; start in the parameters' dtype instead.
         state = super().init(y, f_info_struct)
         dtype = jnp.result_type(*jax.tree_util.tree_leaves(y))
-        return type(state)(step_size=state.step_size.astype(dtype))
+        return _RoundingState(step_size=state.step_size.astype(dtype), at_rounding=jnp.array(False))
 
     def step(self, first_step, y, y_eval, f_info, f_eval_info, state):
-        step_size, accept, result, new_state = super().step(
+        step_size, accept, result, _ = super().step(
             first_step, y, y_eval, f_info, f_eval_info, state
         )
         y_diff = jax.tree_util.tree_map(lambda a, b: a - b, y_eval, y)
@@ -114,8 +116,16 @@ class RoundingAwareTrustRegion(optx.ClassicalTrustRegion):
         eps = jnp.finfo(jnp.result_type(f_min)).eps
         negligible = jnp.abs(predicted) <= 64 * eps * jnp.abs(f_min)
         kept = jnp.where(negligible, state.step_size, step_size).astype(state.step_size.dtype)
-        keep = type(new_state)(step_size=kept)
+        keep = _RoundingState(step_size=kept, at_rounding=negligible & ~first_step)
         return keep.step_size, accept | negligible, result, keep
+
+
+class _RoundingState(eqx.Module):
+    step_size: Array
+    at_rounding: Array = eqx.field(default_factory=lambda: jnp.array(False))
+    """Whether the step just taken was accepted for a predicted gain at rounding level: the
+    loss cannot tell the step from no step in this dtype (`LevenbergMarquardt.step` uses it
+    in place of the Cauchy test on the residuals)."""
 
 
 def _quiet(**kwargs):
@@ -146,3 +156,24 @@ class LevenbergMarquardt(optx.AbstractGaussNewton):
         self.descent = optx.DampedNewtonDescent(linear_solver=ArrowCholesky(n_global=n_global))
         self.search = RoundingAwareTrustRegion()
         self.verbose = _quiet
+
+    def step(self, fn, y, args, options, state, tags):
+        """optimistix's Gauss–Newton step, with a rounding-aware termination test.
+
+        optimistix stops (on an accepted step) when both the step and the change of every
+        residual are within `atol + rtol × |·|` (Cauchy). The residuals' part cannot pass when
+        their rounding noise exceeds that tolerance (float32: residuals computed from pixel
+        coordinates of hundreds of pixels), and LM would run to its step limit at the minimum.
+        Here a step that is within the tolerance in the parameters and whose predicted gain is
+        at the rounding level of the loss (accepted for that by `RoundingAwareTrustRegion`)
+        also ends the solve: the loss cannot tell it from no step. Either test stops; the
+        first step (no previous point) never does. Where the Cauchy test passes first (float64,
+        as a rule) nothing changes.
+        """
+        new_y, new_state, aux = super().step(fn, y, args, options, state, tags)
+        y_diff = jax.tree_util.tree_map(lambda a, b: a - b, new_y, y)
+        scale = jax.tree_util.tree_map(lambda a: self.atol + self.rtol * jnp.abs(a), new_y)
+        ratio = jax.tree_util.tree_map(lambda d, s: jnp.abs(d) / s, y_diff, scale)
+        small = self.norm(ratio) < 1
+        done = new_state.terminate | (new_state.search_state.at_rounding & small)
+        return new_y, eqx.tree_at(lambda s: s.terminate, new_state, done), aux
