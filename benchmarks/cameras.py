@@ -15,7 +15,11 @@ its baseline to camera 0), |Δfx| / fx (%, every camera), and the reported 1-σ 
 - joint:   `calibrate_cameras` (the joint refinement of every K, pose and world centre).
 
 Then rigs/s of `calibrate_cameras_batch` (linear starts + joint refinement; jitted, compile
-excluded, median of the repeats).
+excluded, median of the repeats), in the same run as two baselines: each camera refined alone
+then posed by the rigid fit (`calibrate_cameras_batch(refine=False, refine_single=True)`), and
+SciPy's `least_squares` (trust-region reflective, dense Jacobian from `jax.jacfwd`, both
+jitted) on the same joint problem from the same start as the first stage (the ellipse
+statistics; `--scipy-rigs` rigs one at a time), with its final cost against ours.
 
 `--distortion`: every camera with its own k1 ∈ [−0.25, −0.1], k2 ∈ [−0.02, 0.05]; the joint
 refinement with `distortion=True` (staged start, per-point residuals), and "single" is each
@@ -64,6 +68,7 @@ def main(argv=None):
     parser.add_argument("--sigma", type=float, default=0.5)
     parser.add_argument("--seed", type=int, default=0)
     parser.add_argument("--distortion", action="store_true", help="k1 = -0.25 ... -0.1 rigs")
+    parser.add_argument("--scipy-rigs", type=int, default=4, help="rigs for the SciPy baseline")
     args = parser.parse_args(argv)
 
     def rig(key):
@@ -97,13 +102,20 @@ def main(argv=None):
     # CPU seconds of this process per batch: on a shared machine the wall time also counts
     # the other processes' share of the cores.
     cpu_seconds = (time.process_time() - cpu_start) / args.repeats
+
+    def run_alone():
+        return jax.block_until_ready(
+            jaxcal.calibrate_cameras_batch(
+                rigs.points, rigs.mask, radii=radii, refine=False, refine_single=True,
+                distortion=dist,
+            )
+        )  # fmt: skip
+
     start = time.perf_counter()
-    alone = jax.block_until_ready(
-        jaxcal.calibrate_cameras_batch(
-            rigs.points, rigs.mask, radii=radii, refine=False, refine_single=True, distortion=dist
-        )
-    )
+    alone = run_alone()
     compile_alone_s = time.perf_counter() - start
+    seconds_alone = median_seconds(run_alone, args.repeats)
+    scipy_s, scipy_cost = scipy_joint(rigs, radii, min(args.scipy_rigs, args.rigs))
 
     ok = np.asarray(rigs.ok)
     status_ok = np.all(np.asarray(joint.status) == 0, axis=1)
@@ -162,6 +174,47 @@ def main(argv=None):
         f"first call with compile {compile_s:.0f} s; "
         f"single-refined variant compile + run {compile_alone_s:.0f} s)"
     )
+    print(
+        f"  per camera refined then posed: {args.rigs / seconds_alone:.2f} rigs/s "
+        f"(joint {seconds_alone / seconds:.2f}x faster)"
+    )
+    print(
+        f"  SciPy least_squares on the joint problem (statistics stage only, start excluded): "
+        f"{1 / scipy_s:.2f} rigs/s (the whole joint pipeline "
+        f"{args.rigs * scipy_s / seconds:.2f}x faster); "
+        f"final cost SciPy / ours: median {np.median(scipy_cost):.6f}"
+    )
+
+
+def scipy_joint(rigs, radii, n_rigs):
+    """Median seconds per rig of SciPy's `least_squares` on the joint problem (first stage:
+    ellipse statistics, no distortion) from `_rig_start`'s start, and its final cost over the
+    cost of jaxcal's first stage, per rig."""
+    import scipy.optimize
+
+    from jaxcal._cameras import _rig_start, _start_options
+    from jaxcal.refine.joint import joint_residuals
+    from jaxcal.refine.refine import Layout
+
+    layout = Layout.make((), False, False, False)
+    options = _start_options("icp", False, True, False, 100)
+    start_fn = jax.jit(lambda p, m: _rig_start(p, m, radii, **options))
+    fn = jax.jit(lambda y, data: joint_residuals(y, data, layout))
+    jac = jax.jit(jax.jacfwd(lambda y, data: joint_residuals(y, data, layout)))
+    times, costs = [], []
+    for i in range(n_rigs):
+        start = jax.block_until_ready(start_fn(rigs.points[i], rigs.mask[i]))
+        data = start.data
+        y0 = np.zeros(start.first.y.shape)
+        f = lambda y, data=data: np.asarray(fn(jnp.asarray(y), data))  # noqa: E731
+        J = lambda y, data=data: np.asarray(jac(jnp.asarray(y), data))  # noqa: E731
+        f(y0), J(y0)  # compile
+        t0 = time.perf_counter()
+        sol = scipy.optimize.least_squares(f, y0, jac=J, method="trf")
+        times.append(time.perf_counter() - t0)
+        ours = np.asarray(fn(start.first.y, data))
+        costs.append(float(sol.cost / (0.5 * ours @ ours)))
+    return float(np.median(times)), np.array(costs)
 
 
 if __name__ == "__main__":

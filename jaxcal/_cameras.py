@@ -151,6 +151,41 @@ class RigCalibration(eqx.Module):
         return camera_centres(self.R_single, self.t_single)
 
 
+class FixedIntrinsics(NamedTuple):
+    """Per camera, intrinsics held at given values in the joint refinement (the others free).
+    A camera with a known `K` has its k1, k2 held at zero: give it undistorted points."""
+
+    K: Float[Array, "C 3 3"]
+    """Known intrinsics (pixels), used where `K_known`."""
+    K_known: Bool[Array, " C"]
+    principal_point: Float[Array, "C 2"]
+    """Known `(u0, v0)` (pixels), used where `principal_point_known` (and not `K_known`)."""
+    principal_point_known: Bool[Array, " C"]
+
+    @classmethod
+    def none(cls, n_cameras: int, dtype) -> "FixedIntrinsics":
+        """Nothing fixed."""
+        eye = jnp.broadcast_to(jnp.eye(3, dtype=dtype), (n_cameras, 3, 3))
+        no = jnp.zeros(n_cameras, bool)
+        return cls(eye, no, jnp.zeros((n_cameras, 2), dtype), no)
+
+    def free(self, dtype) -> Array:
+        """`(C, 5)` 1 for the free `fx, fy, skew, u0, v0` of every camera, 0 for the held."""
+        free_k = (~self.K_known)[:, None]
+        free_pp = (~self.K_known & ~self.principal_point_known)[:, None]
+        return jnp.concatenate([jnp.repeat(free_k, 3, 1), jnp.repeat(free_pp, 2, 1)], 1).astype(
+            dtype
+        )
+
+
+def _centres_at(conics, K, sphere_status, radii):
+    """Sphere centres `(V, S, 3)` of one camera's used images at its intrinsics `K`."""
+    q = jax.vmap(jax.vmap(centre_from_conic, in_axes=(0, None)), in_axes=(0, None))(conics, K)
+    centres = q * radii[None, :, None]
+    ok = jnp.isin(sphere_status, jnp.array(_IMAGE_USED)) & jnp.all(jnp.isfinite(centres), -1)
+    return jnp.where(ok[..., None], centres, 0.0)
+
+
 def _generic_start(points, mask, sphere_status, conics, radii):
     """`calibrate`'s generic camera (where the linear solution failed) from the used sphere
     images, and the sphere centres at that K."""
@@ -160,10 +195,7 @@ def _generic_start(points, mask, sphere_status, conics, radii):
     centroid = jnp.sum(weight[..., None] * jnp.where(weight[..., None] > 0, points, 0.0), -2)
     centroid = centroid / jnp.maximum(count, 1.0)[..., None]
     K = generic_camera(count, centroid, count > 0)
-    q = jax.vmap(jax.vmap(centre_from_conic, in_axes=(0, None)), in_axes=(0, None))(conics, K)
-    centres = q * radii[None, :, None]
-    ok = used & jnp.all(jnp.isfinite(centres), -1)
-    return K, jnp.where(ok[..., None], centres, 0.0)
+    return K, _centres_at(conics, K, sphere_status, radii)
 
 
 def _initial_poses(single: Calibration, usable_camera):
@@ -203,11 +235,14 @@ class _Start(NamedTuple):
     first: JointResult | None
 
 
-def _rig_start(points, mask, radii, *, method, refine, refine_single, single_distortion, max_steps):
+def _rig_start(
+    points, mask, radii, fixed=None, *, method, refine, refine_single, single_distortion, max_steps
+):
     n_cameras, n_views, n_spheres, n_points = points.shape[:4]
     dtype = points.dtype
     radii = jnp.asarray(radii, dtype)
     m = n_views * n_spheres
+    fixed = FixedIntrinsics.none(n_cameras, dtype) if fixed is None else fixed
 
     one = functools.partial(
         calibrate_rig,
@@ -231,6 +266,28 @@ def _rig_start(points, mask, radii, *, method, refine, refine_single, single_dis
             jnp.where(rescue[:, None, None, None], centres_generic, single.centres),
         ),
     )
+    # Known intrinsics replace the linear ones, and the centres follow; a camera of known K
+    # needs no linear solution of its own.
+    K_fixed = jnp.where(fixed.K_known[:, None, None], fixed.K, single.K)
+    pp = fixed.principal_point_known & ~fixed.K_known
+    K_fixed = K_fixed.at[:, :2, 2].set(
+        jnp.where(pp[:, None], fixed.principal_point, K_fixed[:, :2, 2])
+    )
+    changed = fixed.K_known | pp
+    centres_fixed = jax.vmap(_centres_at, in_axes=(0, 0, 0, None))(
+        single.conics, K_fixed, single.sphere_status, radii
+    )
+    single = eqx.tree_at(
+        lambda c: (c.K, c.dist, c.centres),
+        single,
+        (
+            K_fixed,
+            jnp.where(fixed.K_known[:, None], 0.0, single.dist),
+            jnp.where(changed[:, None, None, None], centres_fixed, single.centres),
+        ),
+    )
+    no_linear = (Status.NOT_POSITIVE_DEFINITE, Status.DEGENERATE_CONFIGURATION)
+    rescue = rescue | (fixed.K_known & jnp.isin(single.status, jnp.array(no_linear)))
     usable_single = jnp.isin(single.status, jnp.array(_USABLE_SINGLE)) | rescue
     R0, t0, pose_status, X0, posed = _initial_poses(single, usable_single)
     status = jnp.where(usable_single, pose_status, single.status)
@@ -265,6 +322,7 @@ def _rig_start(points, mask, radii, *, method, refine, refine_single, single_dis
         X0.reshape(m, 3),
         radius,
         scale,
+        fixed.free(dtype),
     )
     first = None
     if refine:
@@ -291,6 +349,26 @@ def _joint_fit_excess(K, dist, R, t, X, data: JointData, distortion: bool):
     count = jnp.sum(use, axis=-1).astype(ssr.dtype)
     excess = fit_excess(ssr, data.fits.ssr_px, count)
     return jnp.where(data.usable, excess, 0.0)
+
+
+@functools.partial(jax.jit, static_argnames=("distortion",))
+def _images_fit_excess(rig: RigCalibration, points, mask, radii, distortion: bool):
+    """`(C, V, S)` `fit_excess` of every sphere image in `points (C, V, S, N, 2)` / `mask` under
+    the calibrated rig, whether the joint refinement used it or not (0 where fewer than 5
+    points); `radii (S,)`. For re-admitting images left out as outliers."""
+    n_cameras, n_views, n_spheres, n_points = points.shape[:4]
+    m = n_views * n_spheres
+    use = (mask & jnp.all(jnp.isfinite(points), -1)).reshape(n_cameras, m, n_points)
+    flat = jnp.where(use[..., None], points.reshape(n_cameras, m, n_points, 2), 0.0)
+    fits = jax.vmap(jax.vmap(fit_ellipse_geometric))(flat, use)
+    usable = jnp.sum(use, -1) >= 5
+    radius = jnp.broadcast_to(radii[None, :], (n_views, n_spheres)).reshape(m)
+    data = JointData(
+        flat, use.astype(flat.dtype), usable, fits, None, None, None, None, None, None, radius, None
+    )
+    X = rig.centres.reshape(m, 3)
+    excess = _joint_fit_excess(rig.K, rig.dist, rig.R, rig.t, X, data, distortion)
+    return jnp.where(jnp.isfinite(excess), excess, 0.0).reshape(n_cameras, n_views, n_spheres)
 
 
 def _rig_finish(start: _Start, *, distortion, refine, max_steps) -> RigCalibration:
@@ -320,8 +398,11 @@ def _rig_finish(start: _Start, *, distortion, refine, max_steps) -> RigCalibrati
             t1 = jnp.where(good[:, None], first.t, data.t0)
             X1 = jnp.where(jnp.all(good), first.X, data.X0)
             dist1, _ = jax.vmap(init_distortion)(data.points, data.weight, data.usable, K1)
-            dist1 = jnp.where(jnp.isfinite(dist1), dist1, 0.0)
-            data = data._replace(K0=K1, dist0=dist1, R0=R1, t0=t1, X0=X1)
+            # A camera of known K keeps k1, k2 = 0 (fx is free exactly when K is unknown).
+            free_dist = jnp.repeat(data.free[:, :1], 2, axis=1)
+            dist1 = jnp.where(jnp.isfinite(dist1) & (free_dist > 0), dist1, 0.0)
+            free = jnp.concatenate([data.free, free_dist], axis=1)
+            data = data._replace(K0=K1, dist0=dist1, R0=R1, t0=t1, X0=X1, free=free)
             result = refine_joint(data, layout, max_steps=PER_POINT_STEPS * max_steps)
         else:
             result = first._replace(cov=first.sigma2 * joint_covariance(first.y, data, layout))
@@ -405,16 +486,18 @@ def calibrate_cameras_rig(
     points: Float[Array, "C V S N 2"],
     mask: Bool[Array, "C V S N"],
     radii: Float[Array, " S"],
+    fixed: FixedIntrinsics | None = None,
     **options,
 ) -> RigCalibration:
     """Multi-camera calibration of one rig as a pure, jittable, vmappable function. Never raises
-    on data. `mask` is required; the keyword arguments (`method`, `distortion`, `refine`,
-    `refine_single`, `max_steps`) and their defaults are `calibrate_cameras`'."""
+    on data. `mask` is required; `fixed` holds some cameras' intrinsics (None: all free); the
+    keyword arguments (`method`, `distortion`, `refine`, `refine_single`, `max_steps`) and their
+    defaults are `calibrate_cameras`'."""
     unknown = set(options) - set(_DEFAULTS)
     if unknown:
         raise TypeError(f"calibrate_cameras_rig: unknown options {sorted(unknown)}")
     options = {**_DEFAULTS, **options}
-    start = _rig_start(points, mask, radii, **_start_options(**options))
+    start = _rig_start(points, mask, radii, fixed, **_start_options(**options))
     return _rig_finish(start, **_finish_options(options))
 
 
@@ -428,8 +511,8 @@ _FINISH = ("distortion", "refine", "max_steps")
 
 
 @functools.partial(jax.jit, static_argnames=_START)
-def _one_start(points, mask, radii, **options):
-    return _rig_start(points, mask, radii, **options)
+def _one_start(points, mask, radii, fixed, **options):
+    return _rig_start(points, mask, radii, fixed, **options)
 
 
 @functools.partial(jax.jit, static_argnames=_FINISH)
@@ -448,8 +531,8 @@ def _many_finish(start, **options):
     return jax.vmap(functools.partial(_rig_finish, **options))(start)
 
 
-def _one(points, mask, radii, **options):
-    start = _one_start(points, mask, radii, **_start_options(**options))
+def _one(points, mask, radii, fixed, **options):
+    start = _one_start(points, mask, radii, fixed, **_start_options(**options))
     return _one_finish(start, **_finish_options(options))
 
 
@@ -506,6 +589,8 @@ def calibrate_cameras(
     refine: bool = True,
     refine_single: bool = False,
     max_steps: int = 100,
+    K: Sequence | None = None,
+    principal_point: Sequence | None = None,
 ) -> RigCalibration:
     """Calibrate several cameras that see the same spheres: intrinsics, poses and centres.
 
@@ -532,6 +617,12 @@ def calibrate_cameras(
       the single refinements double the compile time.
     - `max_steps`: Levenberg–Marquardt steps of the joint refinement (of each stage; the
       per-point stage with distortion `PER_POINT_STEPS` times as many).
+    - `K`: None, or per camera None or its known `(3, 3)` intrinsics (pixels), held fixed
+      (bit-exact) while the other cameras, the poses and the centres are refined; such a
+      camera's k1, k2 are held at zero, so give its points undistorted. Its `std` and `cov`
+      entries of the intrinsics are zero; the others' are those of the reduced problem.
+    - `principal_point`: None, or per camera None or its known `(u0, v0)` (pixels), held fixed
+      (ignored where `K` is given).
 
     **Returns:**
 
@@ -548,10 +639,12 @@ def calibrate_cameras(
     refinement's step limit; no camera but camera 0 posed).
     """
     pts, m, r, _ = _check(points, mask, radii, method, batch=False)
+    fixed = _fixed_intrinsics(K, principal_point, pts.shape[0], pts.dtype)
     rig = _one(
         pts,
         m,
         r,
+        fixed,
         method=method,
         distortion=distortion,
         refine=refine,
@@ -608,6 +701,38 @@ def calibrate_cameras(
     if Status.POOR_FIT in statuses:
         warnings.warn(_poor_fit_message(rig), stacklevel=2)
     return rig
+
+
+def _fixed_intrinsics(K, principal_point, n_cameras: int, dtype) -> FixedIntrinsics:
+    """`FixedIntrinsics` from `calibrate_cameras`' per-camera `K` and `principal_point` lists
+    (eager checks: lengths, shapes, finite values, an upper-triangular K)."""
+    fixed = FixedIntrinsics.none(n_cameras, dtype)
+    Ks, K_known = np.array(fixed.K), np.zeros(n_cameras, bool)
+    pps, pp_known = np.zeros((n_cameras, 2)), np.zeros(n_cameras, bool)
+    for name, given in (("K", K), ("principal_point", principal_point)):
+        if given is not None and len(given) != n_cameras:
+            raise ValueError(f"{name}: {len(given)} entries for {n_cameras} cameras")
+    for c, k in enumerate(() if K is None else K):
+        if k is None:
+            continue
+        k = np.asarray(k, float)
+        if k.shape != (3, 3) or not np.all(np.isfinite(k)):
+            raise ValueError(f"camera {c}: K must be a finite (3, 3) matrix, got {k.shape}")
+        if not (np.allclose(k[2], [0, 0, 1]) and k[1, 0] == 0 and k[0, 0] > 0 and k[1, 1] > 0):
+            raise ValueError(
+                f"camera {c}: K must be [[fx, s, u0], [0, fy, v0], [0, 0, 1]] with fx, fy > 0"
+            )
+        Ks[c], K_known[c] = k, True
+    for c, p in enumerate(() if principal_point is None else principal_point):
+        if p is None:
+            continue
+        p = np.asarray(p, float)
+        if p.shape != (2,) or not np.all(np.isfinite(p)):
+            raise ValueError(f"camera {c}: principal_point must be finite (u0, v0), got {p}")
+        pps[c], pp_known[c] = p, True
+    return FixedIntrinsics(
+        jnp.asarray(Ks, dtype), jnp.asarray(K_known), jnp.asarray(pps, dtype), jnp.asarray(pp_known)
+    )
 
 
 _CALIBRATED = (Status.OK, Status.UNDETERMINED, Status.POOR_FIT)

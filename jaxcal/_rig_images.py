@@ -4,8 +4,10 @@ The library side of `jaxcal calibrate-rig`. Each source (a video file, a folder 
 images) holds one camera's frames; frame `k` of every source is the same instant. Pipeline:
 
 1. read every source's frames and detect the spheres in each (`detect_spheres`);
-2. calibrate every camera alone (`calibrate_batch`, linear) for the sphere centres in its own
-   frame, in units of the radius (`X = (r / sin α) · axis`);
+2. leave out outlines that are not ellipses (`NOT_ELLIPTIC`), then calibrate every camera alone
+   (`calibrate_batch`, linear; a camera whose linear K fails from its best variant without one
+   instant or one ball image) for the sphere centres in its own frame, in units of the radius
+   (`X = (r / sin α) · axis`);
 3. identify the balls across cameras: detections come left to right, so with several balls in
    view their order differs between cameras. For each camera a similarity transform to camera
    0's centres is found by RANSAC over the instants both saw (three random candidate pairs, the
@@ -14,8 +16,10 @@ images) holds one camera's frames; frame `k` of every source is the same instant
    0 did not see are matched between the other cameras in camera 0's frame; a ball seen by one
    camera only (or a false detection) is left out. With one ball per instant there is nothing
    to match;
-4. `calibrate_cameras` on the matched sphere images; a camera that cannot be posed (fewer than
-   3 balls shared with camera 0, or collinear ones) is left out by name and the rest calibrated.
+4. `calibrate_cameras` on the matched sphere images (known intrinsics held); a camera that
+   cannot be posed (fewer than 3 balls shared with camera 0, or collinear ones) is left out by
+   name and the rest calibrated; ball images that do not fit the rig are left out one at a
+   time (`_calibrate_dropping_poor_fits`).
 
 Frames: pixels follow OpenCV (x right, y down, origin at the centre of the top-left pixel);
 camera frames x right, y down, z forward; poses camera-from-world with camera 0 the world;
@@ -36,6 +40,14 @@ from .photos.rig_file import Rig, RigCamera
 
 MIN_SHARED = 3
 """Balls a camera must share with camera 0 (over all instants) for its pose."""
+
+NOT_ELLIPTIC = 2.0
+"""An outline whose RMS distance to its own ellipse fit exceeds this many times the median of
+its camera's outlines (with 5 or more) is left out before the calibration: not the image of a
+ball's edge (typically an outline that follows the shaded side's low contrast along the
+terminator, a few pixels inside the edge). Measured on rendered frames: such outlines 2.7–3.2
+times the median, every good one at most 1.4 times; one of them among a camera's 16 can make
+its linear K indefinite and pull the joint problem's focal lengths by several per cent."""
 
 
 class RigRun(NamedTuple):
@@ -58,7 +70,8 @@ class RigRun(NamedTuple):
     frames: np.ndarray
     """`(V,)` the frame indices of the instants in `points`."""
     points: np.ndarray
-    """`(C, V, S, N, 2)` the matched outlines given to `calibrate_cameras` (pixels)."""
+    """`(C, V, S, N, 2)` the matched outlines given to `calibrate_cameras` (pixels; undistorted
+    for a camera given with its distortion)."""
     mask: np.ndarray
     """`(C, V, S, N)` bool, True for valid points; a ball a camera did not see is all False."""
     image_sizes: tuple
@@ -267,9 +280,10 @@ def _identify(centres, reference_tau, rng):
 # --- the pipeline ----------------------------------------------------------------------------
 
 
-def _single_centres(names, detections, instants, radius, method, sizes):
+def _single_centres(names, detections, instants, radius, method, sizes, log):
     """Every camera calibrated alone (linear, one compilation for all): per camera
-    `{instant: (n, 3)}` centres in its frame, and its status name."""
+    `{instant: (n, 3)}` centres in its frame, and its status name. Outlines that are not
+    elliptic (`NOT_ELLIPTIC`) or whose centre failed are dropped from `detections`."""
     outlines = [[detections[n].get(v, []) for v in instants] for n in names]
     stacks = [stack_contours(o) for o in outlines]
     n_spheres = max(p.shape[1] for p, _ in stacks)
@@ -279,20 +293,36 @@ def _single_centres(names, detections, instants, radius, method, sizes):
     for c, (p, m) in enumerate(stacks):
         points[c, :, : p.shape[1], : p.shape[2]] = p
         mask[c, :, : m.shape[1], : m.shape[2]] = m
+    elliptic = _elliptic(points, mask)
+    for c, v, k in np.argwhere(mask.any(-1) & ~elliptic):
+        log(
+            f"leaving out camera {names[c]}'s ball {k} at frame {instants[v]}: its outline is "
+            f"not an ellipse (fits its own ellipse more than {NOT_ELLIPTIC:g} times worse than "
+            "the camera's median)"
+        )
+    mask &= elliptic[..., None]
     radii = np.full(n_spheres, radius)
     single = calibrate_batch(points, mask, method=method, radii=radii)
     X = np.array(single.centres)
-    # A camera whose free linear K failed (one bad outline can make ω indefinite): square
-    # pixels and the principal point at the image centre, only to place its balls.
+    # A camera whose free linear K failed (a few bad outlines can make ω indefinite): its K
+    # from the best of its calibrations without one instant, or without one ball image, then
+    # (failing those) square pixels and the principal point at the image centre; its balls
+    # placed at that K, only to identify them.
     failed = [c for c, s in enumerate(np.asarray(single.status)) if s not in _PLACED]
-    if failed:
-        centre = np.array([[(w - 1) / 2, (h - 1) / 2] for w, h in (sizes[c] for c in failed)])
-        again = calibrate_batch(
-            points[failed], mask[failed], method=method, radii=radii,
-            constraints=("unit_aspect",), principal_point=centre,
-        )  # fmt: skip
-        X[failed] = np.asarray(again.centres)
-    ok = np.all(np.isfinite(X), -1) & mask.any(-1)
+    for c in failed:
+        K = _robust_linear_K(points[c], mask[c], radii, method)
+        if K is None:
+            w, h = sizes[c]
+            again = calibrate_batch(
+                points[c : c + 1], mask[c : c + 1], method=method, radii=radii,
+                constraints=("unit_aspect",), principal_point=np.array([(w - 1) / 2, (h - 1) / 2]),
+            )  # fmt: skip
+            X[c] = np.asarray(again.centres)[0]
+        else:
+            X[c] = np.asarray(
+                calibrate_batch(points[c : c + 1], mask[c : c + 1], radii=radii, K=K).centres
+            )[0]
+    ok = np.all(np.isfinite(X), -1) & mask.any(-1) & elliptic
     centres = [
         {v: X[c, k, ok[c, k]] for k, v in enumerate(instants) if ok[c, k].any()}
         for c in range(len(names))
@@ -311,6 +341,54 @@ def _single_centres(names, detections, instants, radius, method, sizes):
     return centres, statuses
 
 
+def _elliptic(points, mask):
+    """`(C, V, S)` False for the outlines of `NOT_ELLIPTIC` misfit to their own ellipse."""
+    import jax
+
+    from ._quality import per_image_ellipse_ssr
+
+    C, V, S, N = mask.shape
+    ssr = per_image_ellipse_ssr(
+        jax.numpy.asarray(points.reshape(C * V, S, N, 2)), mask.reshape(C * V, S, N)
+    )
+    count = mask.sum(-1)
+    rms = np.sqrt(np.asarray(ssr).reshape(C, V, S) / np.maximum(count, 1))
+    good = np.ones((C, V, S), bool)
+    for c in range(C):
+        present = count[c] >= 5
+        if present.sum() >= 5:
+            good[c] = ~present | (rms[c] <= NOT_ELLIPTIC * np.median(rms[c][present]))
+    return good
+
+
+def _robust_linear_K(points, mask, radii, method):
+    """One camera's linear K from the variants of its sphere images without one instant or
+    without one ball image (one batch): the placed variant of the least RMS residual, or None
+    when none is placed. `points (V, S, N, 2)`, `mask (V, S, N)`."""
+    images = [tuple(i) for i in np.argwhere(mask.any(-1))]
+    instants = sorted({v for v, _ in images})
+    masks = []
+    for v in instants:
+        m = mask.copy()
+        m[v] = False
+        masks.append(m)
+    for v, s in images:
+        m = mask.copy()
+        m[v, s] = False
+        masks.append(m)
+    if not masks:
+        return None
+    masks = np.stack(masks)
+    variants = calibrate_batch(
+        np.broadcast_to(points, (len(masks), *points.shape)), masks, method=method, radii=radii
+    )
+    status, rms = np.asarray(variants.status), np.asarray(variants.rms_px)
+    placed = np.isin(status, _PLACED) & np.isfinite(rms)
+    if not placed.any():
+        return None
+    return np.asarray(variants.K)[int(np.argmin(np.where(placed, rms, np.inf)))]
+
+
 def _placed_statuses():
     from ._status import Status
 
@@ -327,12 +405,15 @@ def _camera_index(error: ValueError) -> int | None:
     return int(found.group(1)) if found else None
 
 
-def _to_rig(calibration, names, sizes, radius, metadata):
+def _to_rig(calibration, names, sizes, radius, metadata, known):
     K, dist = np.asarray(calibration.K), np.asarray(calibration.dist)
     R, t = np.asarray(calibration.R), np.asarray(calibration.t)
     std = {k: np.asarray(v) for k, v in calibration.std.items()}
     cameras = []
     for c, name in enumerate(names):
+        # A camera of known intrinsics keeps its own K and distortion (bit-exact).
+        K_c = K[c] if known[c] is None else np.array(known[c].K)
+        k1, k2 = dist[c] if known[c] is None else known[c].dist
         sigma = {}
         for key, value in std.items():
             value = float(value[c])
@@ -345,8 +426,8 @@ def _to_rig(calibration, names, sizes, radius, metadata):
             RigCamera(
                 name,
                 sizes[c],
-                K[c],
-                (dist[c, 0], dist[c, 1], 0.0, 0.0, 0.0),
+                K_c,
+                (k1, k2, 0.0, 0.0, 0.0),
                 R[c],
                 t[c],
                 std=sigma,
@@ -390,9 +471,12 @@ def calibrate_rig_images(
     - `names`: the cameras' names (default the sources' file names without suffix, made
       unique, or `cam0`, `cam1`, ...).
     - `distortion`: estimate every camera's k1, k2 (OpenCV's radial model).
-    - `principal_point`, `cameras`: known principal points or fixed intrinsics (per camera a
-      `Camera` or None). `calibrate_cameras` estimates every camera's K freely and supports
-      neither yet; anything but None raises `ValueError` saying so.
+    - `principal_point`: None, or per camera None or its known `(u0, v0)` in pixels, held in
+      the joint refinement.
+    - `cameras`: None, or per camera None or a calibrated `Camera` (or the path of a camera
+      file, `load_camera`) whose K and k1, k2 are held: its outlines are undistorted with them
+      (`RigRun.points` holds them undistorted) and the joint refinement keeps its K; the rig
+      file gets the camera's own K and distortion. Its image size must be the frames'.
     - `every`: use every `every`-th frame.
     - `method`: `"icp"` or `"ovp"`, every camera's linear start.
     - `detect_options`: passed to `detect_spheres` (`max_spheres`, `min_radius`, ...).
@@ -411,16 +495,8 @@ def calibrate_rig_images(
     if len(sources) < 2:
         raise ValueError(f"a rig needs at least two cameras, got {len(sources)} source(s)")
     names = _names(sources, names)
-    if principal_point is not None and not _all_none(principal_point):
-        raise ValueError(
-            "a known principal point is not supported for several cameras yet: "
-            "calibrate_cameras estimates every camera's principal point"
-        )
-    if cameras is not None and not _all_none(cameras):
-        raise ValueError(
-            "fixed intrinsics (--camera) are not supported for several cameras yet: "
-            "calibrate_cameras estimates every camera's K; pass none for every camera"
-        )
+    known_pp = _per_camera(principal_point, len(sources), "principal point")
+    known = [_load(c) for c in _per_camera(cameras, len(sources), "camera file")]
     if int(every) < 1:
         raise ValueError(f"every must be at least 1, got {every}")
     radius = float(radius)
@@ -428,11 +504,12 @@ def calibrate_rig_images(
         raise ValueError(f"radius must be positive and finite, got {radius}")
 
     detections, sizes, images = {}, {}, {}
-    for name, source in zip(names, sources, strict=True):
+    for c, (name, source) in enumerate(zip(names, sources, strict=True)):
         found, size, kept = _detect_source(
             name, source, int(every), dict(detect_options or {}), keep_images
         )
         detections[name], sizes[name], images[name] = found, size, kept
+        _check_known(name, size, known[c], known_pp[c])
         n_balls = sum(len(f) for f in found.values())
         seen = sum(1 for f in found.values() if f)
         log(f"camera {name}: {len(found)} frame(s), {n_balls} ball image(s) in {seen} frame(s)")
@@ -440,11 +517,18 @@ def calibrate_rig_images(
     if not instants:
         raise ValueError("no ball found in any frame; check the detection (--min-radius)")
 
-    # Working copy: failed single-camera centres are dropped from it.
+    # Working copy: failed single-camera centres are dropped from it; the outlines of a camera
+    # of known distortion undistorted.
     work = {n: {v: list(f) for v, f in detections[n].items() if f} for n in names}
+    for name, camera in zip(names, known, strict=True):
+        if camera is not None and np.any(camera.dist != 0):
+            work[name] = {
+                v: [_undistort_outline(o, camera.K, camera.dist) for o in found]
+                for v, found in work[name].items()
+            }
     log(f"calibrating each of the {len(names)} cameras alone to identify the balls")
     centres, single_status = _single_centres(
-        names, work, instants, radius, method, [sizes[n] for n in names]
+        names, work, instants, radius, method, [sizes[n] for n in names], log
     )
     if not centres[0]:
         raise ValueError(
@@ -477,9 +561,13 @@ def calibrate_rig_images(
             + " (compiling takes a while the first time)"
         )
         try:
-            calibration, mask = _calibrate_dropping_poor_fits(
-                points, mask, radius, method, distortion, [names[c] for c in posed], frames, log
+            fixed = dict(
+                K=[_camera_K(known[c]) for c in posed], principal_point=[known_pp[c] for c in posed]
             )
+            calibration, mask = _calibrate_dropping_poor_fits(
+                points, mask, radius, method, distortion, [names[c] for c in posed], frames, log,
+                fixed,
+            )  # fmt: skip
         except ValueError as error:
             k = _camera_index(error)
             if k is None or k == 0:
@@ -498,7 +586,9 @@ def calibrate_rig_images(
     metadata = {"instants": int(len(frames)), "ball_images": n_images, "every": int(every)}
     if dropped:
         metadata["left_out"] = ", ".join(dropped)
-    rig = _to_rig(calibration, posed_names, posed_sizes, radius, metadata)
+    rig = _to_rig(
+        calibration, posed_names, posed_sizes, radius, metadata, [known[c] for c in posed]
+    )
     return RigRun(
         calibration,
         rig,
@@ -514,62 +604,134 @@ def calibrate_rig_images(
     )
 
 
-def _calibrate_dropping_poor_fits(points, mask, radius, method, distortion, names, frames, log):
-    """`calibrate_cameras`; while a camera is `POOR_FIT`, every such camera's worst-fitting
-    ball image is left out (a false detection, a ball split or merged by the detector) and the
-    rig recalibrated (same shapes: no recompilation), at most a quarter of the images. **Returns**
-    `(calibration, mask)` with the mask actually used."""
+def _calibrate_dropping_poor_fits(
+    points, mask, radius, method, distortion, names, frames, log, fixed=None
+):
+    """`calibrate_cameras`, leaving out outlying ball images (a false detection, an outline
+    that follows the shading instead of the ball's edge, a ball split or merged by the
+    detector). While a camera is `POOR_FIT`, the one image of the largest `fit_excess` over
+    all cameras is left out and the rig recalibrated (same shapes: no recompilation; about a
+    quarter of the images at most). One at a time, since a bad image pulls its cameras' K and
+    the shared centres so that good images of those cameras fit worse than it for a while.
+    Then every image left out that fits the final rig (excess below `POOR_FIT_THRESHOLD`) is
+    taken back and the rig recalibrated once more. `fixed`: `calibrate_cameras`' `K` and
+    `principal_point`. **Returns** `(calibration, mask)` with the mask actually used."""
     import warnings
 
+    from ._cameras import _images_fit_excess
+    from ._quality import POOR_FIT_THRESHOLD
     from ._status import Status
 
     poor = getattr(Status, "POOR_FIT", None)
-    mask = mask.copy()
-    budget = int(mask.any(-1).sum()) // 4
-    previous = None
-    while True:
+    radii = np.full(points.shape[2], radius)
+
+    def calibrate(mask):
         with warnings.catch_warnings(record=True) as caught:
             warnings.simplefilter("always")
-            try:
-                calibration = calibrate_cameras(
-                    points,
-                    mask,
-                    radii=np.full(points.shape[2], radius),
-                    method=method,
-                    distortion=distortion,
-                )
-            except ValueError:
-                if previous is None:
-                    raise
-                # Leaving out that image broke a camera: keep the last calibration.
-                calibration, mask, caught = previous
-                break
-        previous = (calibration, mask.copy(), caught)
-        excess = getattr(calibration, "fit_excess", None)
-        status = np.asarray(calibration.status)
-        bad = [c for c in range(len(status)) if poor is not None and status[c] == poor]
-        if not bad or excess is None or budget < len(bad):
-            break
-        excess = np.where(mask.any(-1), np.asarray(excess), -np.inf)
-        for c in bad:
-            v, s = np.unravel_index(np.argmax(excess[c]), excess[c].shape)
-            log(
-                f"leaving out camera {names[c]}'s ball {s} at frame {int(frames[v])}: its outline "
-                f"does not fit the rig (excess {excess[c, v, s]:.0f}); recalibrating"
+            calibration = calibrate_cameras(
+                points, mask, radii=radii, method=method, distortion=distortion, **(fixed or {})
             )
-            mask[c, v, s] = False
-        budget -= len(bad)
+        return calibration, list(caught)
+
+    def poor_cameras(calibration):
+        status = np.asarray(calibration.status)
+        return [c for c in range(len(status)) if poor is not None and status[c] == poor]
+
+    given, mask = mask, mask.copy()
+    budget = int(mask.any(-1).sum()) // 4
+    calibration, caught = calibrate(mask)
+    left_out = []
+    while poor_cameras(calibration) and budget > 0:
+        excess = np.where(mask.any(-1), np.asarray(calibration.fit_excess), -np.inf)
+        c, v, s = np.unravel_index(np.argmax(excess), excess.shape)
+        log(
+            f"leaving out camera {names[c]}'s ball {s} at frame {int(frames[v])}: its outline "
+            f"does not fit the rig (excess {excess[c, v, s]:.0f}); recalibrating"
+        )
+        trial = mask.copy()
+        trial[c, v, s] = False
+        try:
+            calibration_, caught_ = calibrate(trial)
+        except ValueError:
+            break  # leaving out that image broke a camera: keep the last calibration
+        calibration, caught, mask = calibration_, caught_, trial
+        left_out.append((c, v, s))
+        budget -= 1
+    if left_out:
+        excess = np.asarray(_images_fit_excess(calibration, points, given, radii, distortion))
+        back = [i for i in left_out if excess[i] < POOR_FIT_THRESHOLD]
+        if back:
+            trial = mask.copy()
+            for c, v, s in back:
+                trial[c, v, s] = given[c, v, s]
+            try:
+                calibration_, caught_ = calibrate(trial)
+            except ValueError:
+                calibration_ = None
+            if calibration_ is not None and len(poor_cameras(calibration_)) <= len(
+                poor_cameras(calibration)
+            ):
+                log(f"taking back {len(back)} ball image(s) that fit the final rig")
+                calibration, caught, mask = calibration_, caught_, trial
     for w in caught:
         warnings.warn_explicit(w.message, w.category, w.filename, w.lineno)
     return calibration, mask
 
 
-def _all_none(value) -> bool:
+def _per_camera(value, n_cameras: int, what: str) -> list:
+    """A per-camera option as a list of `n_cameras` entries (None: all None)."""
     if value is None:
-        return True
-    if isinstance(value, (list, tuple)) and all(v is None for v in value):
-        return True
-    return False
+        return [None] * n_cameras
+    value = list(value)
+    if len(value) != n_cameras:
+        raise ValueError(
+            f"{len(value)} {what}(s) for {n_cameras} camera(s): give one per camera, in camera "
+            "order ('none' for a camera without)"
+        )
+    return value
+
+
+def _load(camera):
+    """A `Camera`, or one loaded from a camera file's path; None stays None."""
+    if camera is None:
+        return None
+    from .photos.camera_file import Camera, load_camera
+
+    return camera if isinstance(camera, Camera) else load_camera(camera)
+
+
+def _camera_K(camera):
+    return None if camera is None else np.asarray(camera.K, float)
+
+
+def _check_known(name, size, camera, principal_point) -> None:
+    """A camera file must be of the frames' size; a principal point inside the frames."""
+    w, h = size
+    if camera is not None and tuple(camera.image_size) != (w, h):
+        cw, ch = camera.image_size
+        raise ValueError(
+            f"camera {name}: the camera file is for {cw} x {ch} px, the frames are {w} x {h} px"
+        )
+    if principal_point is not None:
+        u, v = principal_point
+        if not (-0.5 <= u <= w - 0.5 and -0.5 <= v <= h - 0.5):
+            raise ValueError(
+                f"camera {name}: principal point {u:g},{v:g} lies outside the {w} x {h} px frames"
+            )
+
+
+def _undistort_outline(outline, K, dist):
+    """`(N, 2)` pixels through OpenCV's radial `(k1, k2)` back to undistorted pixels."""
+    from .geometry.distortion import undistort
+
+    K = np.asarray(K, float)
+    y = (outline[:, 1] - K[1, 2]) / K[1, 1]
+    x = (outline[:, 0] - K[0, 2] - K[0, 1] * y) / K[0, 0]
+    xy, ok = undistort(np.stack([x, y], -1), np.asarray(dist, float))
+    xy = np.asarray(xy)[np.asarray(ok)]  # points where the distortion is not invertible: dropped
+    return np.stack(
+        [K[0, 0] * xy[:, 0] + K[0, 1] * xy[:, 1] + K[0, 2], K[1, 1] * xy[:, 1] + K[1, 2]], -1
+    )
 
 
 def _names(sources, names):

@@ -432,3 +432,47 @@ def test_eager_validation():
 def test_public_names():
     assert jaxcal.calibrate_cameras is calibrate_cameras
     assert jaxcal.calibrate_cameras_batch is calibrate_cameras_batch
+
+
+# --- fixed intrinsics -------------------------------------------------------------------------
+
+N_FIXED_RUNS = 16
+
+
+def test_fixed_intrinsics_stay_exact_and_the_others_sigma_hold():
+    """Camera 1's K given (the truth) and camera 2's principal point: both stay bit-exact with
+    zero σ, over noisy copies of one rig (σ = 0.5 px, fresh noise each); the free focal lengths'
+    errors over their reported σ have an RMS within a factor of 2 of 1."""
+    rig = random_camera_rig(jax.random.PRNGKey(21), 3, 8, 2, 60, radius=0.08)
+    assert bool(rig.ok)
+    K_true = np.asarray(rig.K)
+    given_K = K_true[1] * np.array([[1.001, 1, 1], [1, 0.999, 1], [1, 1, 1]])
+    given_pp = K_true[2, :2, 2] + 0.3
+    rng = np.random.default_rng(0)
+    z = []
+    for _ in range(N_FIXED_RUNS):
+        points = np.asarray(rig.points) + rng.normal(0.0, SIGMA, rig.points.shape)
+        out = calibrate_cameras(
+            points, radii=rig.radii, K=[None, given_K, None], principal_point=[None, None, given_pp]
+        )
+        assert np.all(np.asarray(out.status) == Status.OK)
+        K = np.asarray(out.K)
+        assert np.array_equal(K[1], given_K)
+        assert np.array_equal(K[2, :2, 2], given_pp)
+        for name in ("fx", "fy", "skew", "u0", "v0"):
+            assert float(out.std[name][1]) == 0.0
+        assert float(out.std["u0"][2]) == 0.0 and float(out.std["v0"][2]) == 0.0
+        assert float(out.std["rx"][1]) > 0
+        z.extend((K[c, 0, 0] - K_true[c, 0, 0]) / float(out.std["fx"][c]) for c in (0, 2))
+    rms = float(np.sqrt(np.mean(np.square(z))))
+    assert 0.5 < rms < 2.0, rms
+
+
+def test_fixed_intrinsics_validation():
+    pts = np.zeros((2, 3, 3, 20, 2))
+    with pytest.raises(ValueError, match="2 cameras"):
+        calibrate_cameras(pts, radii=[1.0] * 3, K=[None])
+    with pytest.raises(ValueError, match=r"camera 1: K must be"):
+        calibrate_cameras(pts, radii=[1.0] * 3, K=[None, np.ones((3, 3))])
+    with pytest.raises(ValueError, match="principal_point"):
+        calibrate_cameras(pts, radii=[1.0] * 3, principal_point=[(1.0, np.nan), None])

@@ -62,23 +62,14 @@ def _joint_data(rig, camera_ok, hidden_centre):
     )
 
 
-@pytest.mark.parametrize(
-    "distortion",
-    [
-        False,
-        pytest.param(
-            True,
-            marks=pytest.mark.xfail(
-                reason="the per-point block step with distortion differs from the dense "
-                "Jacobian's; not yet diagnosed",
-                strict=False,
-            ),
-        ),
-    ],
-)
+@pytest.mark.parametrize("distortion", [False, True])
 def test_block_step_and_covariance_match_the_dense_jacobian(distortion):
     """The damped step and the covariance from per-image blocks equal those from the dense
-    Jacobian `[J; √λ I]` (pins of a left-out camera and of an unseen centre included)."""
+    Jacobian `[J; √λ I]` (pins of a left-out camera and of an unseen centre included), to the
+    rounding their conditioning allows: a backward-stable solve of a system of condition
+    number κ is exact to about κ ε relative to the solution's size. With distortion the focal
+    lengths and k1, k2 are nearly collinear (κ(JᵀJ + λI) ≈ 2e9 here, κ ε ≈ 4e-7), which a
+    fixed 1e-9 missed; the per-image blocks themselves equal the dense Jacobian's to 1e-15."""
     key = jax.random.PRNGKey(3)
     dist = jnp.array([-0.2, 0.03]) if distortion else None
     rig = random_camera_rig(key, 3, 4, 3, 40, noise_px=SIGMA, dist=dist)
@@ -110,10 +101,11 @@ def test_block_step_and_covariance_match_the_dense_jacobian(distortion):
         step = solver.compute(state, (residual, jnp.zeros(n)), {})[0]
         normal = jac.T @ jac + lam * jnp.eye(n)
         dense = jnp.linalg.solve(normal, jac.T @ residual)
-        return step, dense, jac, joint_covariance(y, data, layout)
+        return step, dense, jac, joint_covariance(y, data, layout), jnp.linalg.cond(normal)
 
-    step, dense, jac, cov = both(y, data)
-    np.testing.assert_allclose(step, dense, rtol=1e-7, atol=1e-9 * float(jnp.abs(dense).max()))
+    step, dense, jac, cov, kappa = both(y, data)
+    rounding = max(1e-9, float(kappa) * float(jnp.finfo(y.dtype).eps))
+    np.testing.assert_allclose(step, dense, rtol=1e-7, atol=rounding * float(jnp.abs(dense).max()))
 
     full = jnp.linalg.inv(jac.T @ jac)[:n_global, :n_global]
     for c in (0, 1):
@@ -125,6 +117,38 @@ def test_block_step_and_covariance_match_the_dense_jacobian(distortion):
         block = full[offset : offset + size, offset : offset + size]
         ours = _named_to_params(got, data, layout, c)
         np.testing.assert_allclose(ours, block, rtol=1e-6, atol=1e-12 * float(block.max()))
+
+
+def test_fixed_intrinsics_drop_out_of_the_covariance():
+    """Camera 1's K held, camera 2's principal point held: their covariance entries are zero
+    and the rest equal the inverse of the reduced problem's `JᵀJ`, the dense Jacobian of the
+    direct residuals without the held columns (no pins)."""
+    rig = random_camera_rig(jax.random.PRNGKey(5), 3, 4, 3, 40, noise_px=SIGMA)
+    assert bool(rig.ok)
+    layout = Layout.make((), False, False, False)
+    free = jnp.ones((3, layout.size)).at[1].set(0.0).at[2, 3:].set(0.0)
+    data = _joint_data(rig, jnp.ones(3, bool), hidden_centre=5)._replace(free=free)
+    n_cameras, n_images = data.usable.shape
+    slices, n_global = _camera_slices(n_cameras, layout.size)
+    y = 1e-3 * jax.random.normal(jax.random.PRNGKey(1), (n_global + 3 * n_images,))
+    keep = np.ones(y.size, bool)
+    for c, (offset, _) in enumerate(slices):
+        keep[offset : offset + layout.size] = np.asarray(free[c]) > 0
+    keep[n_global + 3 * 5 : n_global + 3 * 6] = False  # the unseen centre
+    y = jnp.where(jnp.asarray(keep), y, 0.0)
+    jac = jax.jacfwd(_residuals_direct)(y, data, layout)
+    n_rows = n_cameras * n_images * 5
+    reduced = np.asarray(jac)[:n_rows][:, keep]
+    inverse = np.linalg.inv(reduced.T @ reduced)
+    full = np.zeros((y.size, y.size))
+    full[np.ix_(keep, keep)] = inverse
+    cov = joint_covariance(y, data, layout)
+    for c, (offset, size) in enumerate(slices):
+        ours = _named_to_params(cov[c], data, layout, c)
+        block = full[offset : offset + size, offset : offset + size]
+        np.testing.assert_allclose(ours, block, rtol=1e-6, atol=1e-12 * float(np.abs(block).max()))
+    assert np.all(np.asarray(cov[1])[:5, :] == 0) and np.all(np.asarray(cov[1])[:, :5] == 0)
+    assert np.all(np.asarray(cov[2])[3:5, :] == 0)
 
 
 def _named_to_params(cov_named, data, layout, c):

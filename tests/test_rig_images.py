@@ -91,9 +91,10 @@ def test_calibrate_rig_recovers_the_rig(calibrated):
     for c, camera in enumerate(data["cameras"]):
         assert camera["size"] == list(SIZE)
         K = np.array(camera["K"])
-        # 320 x 240 px and 8 instants keep this test short; cam1 (one frame without a ball)
-        # measured 1.1 %. At 640 x 480 the errors are below 0.2 %.
-        assert abs(K[0, 0] / K_true[c, 0, 0] - 1) < 0.015
+        # 320 x 240 px and 8 instants keep this test short. A few outlines follow the shaded
+        # side's low contrast instead of the edge (4-7 px off, not ellipses): left out, the
+        # focal lengths measured within 0.6 % (with them kept 1-20 %).
+        assert abs(K[0, 0] / K_true[c, 0, 0] - 1) < 0.01
         assert float(rotation_error(np.array(camera["R"]), R_true[c])) < 0.5
         assert len(camera["dist"]) == 5
     assert np.allclose(data["cameras"][0]["R"], np.eye(3))
@@ -116,7 +117,7 @@ def test_empty_frame_is_handled(calibrated):
     summary = (root / "report" / "summary.txt").read_text()
     assert "instants used (frame indices): 0, 1, 2, 3, 4, 5, 6, 7" in summary
     assert "detections cam1: 8 frame(s); 0 ball(s) in 1" in summary
-    for name in ("rig.png", "residuals.png"):
+    for name in ("rig.png", "residuals.png", "contours.npz"):
         assert (root / "report" / name).stat().st_size > 0
     assert len(list((root / "report" / "frames").glob("cam1_*.png"))) >= 2
 
@@ -173,11 +174,43 @@ def test_ball_identity_from_permuted_centres():
     assert 3 not in slots[2][4]
 
 
-def test_fixed_intrinsics_are_refused_in_one_line(tmp_path, capsys):
-    camera = tmp_path / "camera.yaml"
-    camera.write_text("%YAML:1.0\n")
-    argv = ["calibrate-rig", "a", "b", "--radius", "1", "--camera", str(camera), "--camera", "none"]
+def test_known_camera_and_principal_point_are_held(scene, tmp_path):
+    """`--camera` for cam1 (its true K in a camera file) and `--principal-point` for cam0: the
+    rig file carries cam1's K bit-exact and cam0's principal point exactly; cam0's focal
+    length and cam1's rotation are still estimated (every other frame: 4 instants)."""
+    from jaxcal.photos.camera_file import Camera, save_camera
+
+    truth, _, folders = scene
+    K_true = np.asarray(truth.K)
+    camera = save_camera(tmp_path / "cam1.yaml", Camera(K=K_true[1], image_size=SIZE))
+    u0, v0 = (float(x) for x in K_true[0, :2, 2])
+    out = tmp_path / "rig.json"
+    stderr = io.StringIO()
+    with contextlib.redirect_stdout(io.StringIO()), contextlib.redirect_stderr(stderr):
+        code = main(
+            ["calibrate-rig", str(folders[0]), str(folders[1]), "--radius", str(RADIUS),
+             "--out", str(out), "--min-radius", "8", "--max-spheres", "2", "--every", "2",
+             "--camera", "none", "--camera", str(camera),
+             "--principal-point", f"{u0!r},{v0!r}", "--principal-point", "none"]
+        )  # fmt: skip
+    assert code == 0, stderr.getvalue()
+    cameras = json.loads(out.read_text())["cameras"]
+    K0, K1 = np.array(cameras[0]["K"]), np.array(cameras[1]["K"])
+    assert np.array_equal(K1, np.asarray(load_camera_K(camera)))
+    assert (K0[0, 2], K0[1, 2]) == (u0, v0)
+    assert abs(K0[0, 0] / K_true[0, 0, 0] - 1) < 0.02
+    assert float(rotation_error(np.array(cameras[1]["R"]), np.asarray(truth.R)[1])) < 0.5
+
+
+def load_camera_K(path):
+    from jaxcal.photos.camera_file import load_camera
+
+    return load_camera(path).K
+
+
+def test_per_camera_options_must_match_the_cameras_in_one_line(capsys):
+    argv = ["calibrate-rig", "a", "b", "--radius", "1", "--camera", "none"]
     code = main(argv)
     assert code == 1
     err = capsys.readouterr().err.strip().splitlines()
-    assert len(err) == 1 and "not supported" in err[0]
+    assert len(err) == 1 and "1 camera file(s) for 2 camera(s)" in err[0]

@@ -335,6 +335,10 @@ def _camera_or_none(text: str) -> Path | None:
     return None if text.lower() == "none" else Path(text)
 
 
+def _principal_point_or_none(text: str) -> tuple[float, float] | None:
+    return None if text.lower() == "none" else _principal_point(text)
+
+
 def _names(text: str) -> list[str]:
     names = [n.strip() for n in text.split(",")]
     if not all(names):
@@ -367,12 +371,12 @@ def _add_calibrate_rig(commands) -> None:
     )
     rig.add_argument(
         "--principal-point",
-        type=_principal_point,
+        type=_principal_point_or_none,
         action="append",
         default=None,
         metavar="U,V",
-        help="known principal point per camera (repeatable; not supported by the joint "
-        "refinement yet)",
+        help="known principal point per camera, held in the joint refinement (repeat once per "
+        "camera, in camera order, 'none' for a free one)",
     )
     rig.add_argument(
         "--camera",
@@ -380,8 +384,8 @@ def _add_calibrate_rig(commands) -> None:
         action="append",
         default=None,
         metavar="FILE",
-        help="camera file fixing a camera's intrinsics, or 'none', per camera (repeatable; "
-        "not supported by the joint refinement yet)",
+        help="camera file (as calibrate writes it) whose K and k1, k2 are held, or 'none', per "
+        "camera (repeat once per camera, in camera order)",
     )
     rig.add_argument(
         "--every", type=_count, default=1, metavar="N", help="use every N-th frame (default 1)"

@@ -10,7 +10,11 @@
   predicted ball outline (pixels; positive outside) against the point's angle about the
   outline's centre, and their histogram;
 - `frames/NAME_FRAME.png`: a few frames of every camera with the detected outlines (green: used,
-  red: left out) and the outlines the calibration predicts (blue).
+  red: left out) and the outlines the calibration predicts (blue);
+- `contours.npz`: the matched outlines the joint calibration was given, to calibrate again with
+  other options (`calibrate_cameras`, or `calibrate` per camera): `points (C, V, S, N, 2)`
+  pixels, `mask (C, V, S, N)` (the points used), `frames (V,)` frame indices, `names (C,)`,
+  `image_sizes (C, 2)` (width, height) and `radius`.
 
 Predicted outlines are exact: the image of the cone of rays tangent to the ball (centre
 `R X + t` in the camera frame, radius r), distorted by k1, k2 and mapped by K. This module
@@ -250,7 +254,7 @@ def _draw_frames(directory, run) -> list[Path]:
 
 def write_rig_report(directory: str | os.PathLike, run) -> list[Path]:
     """Write the report of a `RigRun` into `directory` (created): `summary.txt`, `rig.png`,
-    `residuals.png` and `frames/` (module docstring).
+    `residuals.png`, `frames/` and `contours.npz` (module docstring).
 
     **Returns:** the files written.
     """
@@ -281,4 +285,14 @@ def write_rig_report(directory: str | os.PathLike, run) -> list[Path]:
     _plot_residuals(directory / "residuals.png", run, residuals)
     written += [directory / "rig.png", directory / "residuals.png"]
     written += _draw_frames(directory / "frames", run)
-    return written
+    contours = directory / "contours.npz"
+    np.savez_compressed(
+        contours,
+        points=np.asarray(run.points),
+        mask=np.asarray(run.mask),
+        frames=np.asarray(run.frames),
+        names=np.array(run.names, dtype=str),
+        image_sizes=np.array(run.image_sizes, dtype=int),
+        radius=np.float64(run.radius),
+    )
+    return [*written, contours]

@@ -1,9 +1,9 @@
 """The joint problem of several cameras seeing the same spheres: residuals, Jacobian blocks,
 the Levenberg–Marquardt refinement and the covariance.
 
-Unknowns: every camera's free intrinsics (and k1, k2), every pose but camera 0's (camera 0's
-frame is the world) as a left rotation increment and a translation, and every world sphere
-centre in radius units. Each image's residuals depend on its camera's parameters and on one
+Unknowns: every camera's free intrinsics (and k1, k2; `JointData.free` holds some of them at
+their given values), every pose but camera 0's (camera 0's frame is the world) as a left
+rotation increment and a translation, and every world sphere centre in radius units. Each image's residuals depend on its camera's parameters and on one
 world centre, so the normal equations are arrow-shaped with the cameras as the global block
 (`C × intrinsics + 6 (C − 1)`) and 3 × 3 blocks per world centre; the steps go through its
 Schur complement. The Jacobian's non-zero blocks come from `jacfwd` of one image, vmapped over
@@ -191,6 +191,10 @@ class JointData(NamedTuple):
     radius: Float[Array, " M"]
     scale: Float[Array, ""]
     """World units of one unit of a translation or centre parameter: the mean camera distance."""
+    free: Float[Array, "C size"] | None = None
+    """1 for every camera's free intrinsics (the layout's, k1 and k2 included), 0 for those held
+    at `K0` / `dist0`; None: all free. A fixed parameter's columns of the Jacobian are zero and
+    a pin holds it, so it stays bit-exact and drops out of the covariance."""
 
 
 def _camera_slices(n_cameras: int, n_int: int):
@@ -203,14 +207,23 @@ def _camera_slices(n_cameras: int, n_int: int):
     return slices, offset
 
 
+def _free(data: JointData, layout: Layout):
+    """`(C, size)` the free-parameter mask (ones when `data.free` is None)."""
+    if data.free is None:
+        return jnp.ones((data.K0.shape[0], layout.size), data.K0.dtype)
+    return jnp.asarray(data.free, data.K0.dtype)
+
+
 def _unpack(y, data: JointData, layout: Layout):
     n_cameras = data.K0.shape[0]
     slices, n_global = _camera_slices(n_cameras, layout.size)
+    free = _free(data, layout)
     Ks, dists, Rs, ts, blocks = [], [], [], [], []
     for c, (offset, size) in enumerate(slices):
         p = y[offset : offset + size]
         blocks.append(p)
-        K, dist = camera_from_params(p[: layout.size], data.K0[c], data.dist0[c], layout)
+        intrinsics = p[: layout.size] * free[c]
+        K, dist = camera_from_params(intrinsics, data.K0[c], data.dist0[c], layout)
         if c == 0:
             R, t = data.R0[0], data.t0[0]
         else:
@@ -238,12 +251,16 @@ def _image_residuals(K, dist, R, t, X, data: JointData, layout: Layout):
 
 
 def _pins(y, data: JointData, layout: Layout):
-    """Residuals that pin unused parameters (an unusable camera's, an unseen centre's) to zero;
-    linear in `y`."""
+    """Residuals that pin unused parameters (an unusable camera's, a fixed intrinsic, an unseen
+    centre's) to zero; linear in `y`."""
     n_cameras = data.K0.shape[0]
     slices, n_global = _camera_slices(n_cameras, layout.size)
     seen = jnp.any(data.usable, axis=0)
-    pins = [jnp.where(data.camera_ok[c], 0.0, y[o : o + n]) for c, (o, n) in enumerate(slices)]
+    fixed = 1.0 - _free(data, layout)
+    pins = []
+    for c, (o, n) in enumerate(slices):
+        held = jnp.concatenate([fixed[c], jnp.zeros(n - layout.size, fixed.dtype)])
+        pins.append(jnp.where(data.camera_ok[c], held * y[o : o + n], y[o : o + n]))
     delta = y[n_global:].reshape(-1, 3)
     pins.append(jnp.where(seen[:, None], 0.0, delta).reshape(-1))
     return jnp.concatenate(pins)
@@ -265,11 +282,11 @@ def _camera_params(y, n_cameras: int, layout: Layout):
 
 def _one_image(p, delta, camera, image, X0, radius, scale, layout: Layout):
     """Residuals of one sphere image from its camera's parameters `p` (intrinsics, pose) and
-    its world centre's `delta`; `camera = (K0, dist0, R0, t0)`, `image = (points, weight, fit,
-    usable)`."""
-    K0, dist0, R0, t0 = camera
+    its world centre's `delta`; `camera = (K0, dist0, R0, t0, free)`, `image = (points,
+    weight, fit, usable)`."""
+    K0, dist0, R0, t0, free = camera
     points, weight, fit, usable = image
-    K, dist = camera_from_params(p[: layout.size], K0, dist0, layout)
+    K, dist = camera_from_params(p[: layout.size] * free, K0, dist0, layout)
     pose = p[layout.size :]
     R = rotation_from_vector(pose[:3]) @ R0
     t = t0 + scale * pose[3:]
@@ -298,7 +315,7 @@ def _image_jacobians(y, data: JointData, layout: Layout):
 
     over_images = jax.vmap(value_and_jac, in_axes=(None, 0, None, 0, 0, 0))
     over_cameras = jax.vmap(over_images, in_axes=(0, None, 0, 0, None, None))
-    camera = (data.K0, data.dist0, data.R0, data.t0)
+    camera = (data.K0, data.dist0, data.R0, data.t0, _free(data, layout))
     image = (data.points, data.weight, data.fits, data.usable)
     return over_cameras(params, delta, camera, image, data.X0, data.radius)
 
@@ -402,8 +419,11 @@ def refine_joint(
         ssr_c = ssr_c + jnp.sum(jnp.where(data.usable, data.fits.ssr_px, 0.0), axis=1)
     count_c = jnp.sum(data.weight * data.usable[..., None], axis=(1, 2))
     seen = jnp.any(data.usable, axis=0)
+    n_free = jnp.sum(_free(data, layout), axis=1)
     n_params = (
-        jnp.sum(data.camera_ok) * layout.size + 6 * jnp.sum(data.camera_ok[1:]) + 3 * jnp.sum(seen)
+        jnp.sum(jnp.where(data.camera_ok, n_free, 0.0))
+        + 6 * jnp.sum(data.camera_ok[1:])
+        + 3 * jnp.sum(seen)
     )
     sigma2 = jnp.sum(ssr_c) / jnp.maximum(jnp.sum(count_c) - n_params, 1.0)
     if covariance:
@@ -434,9 +454,12 @@ def joint_covariance(y, data: JointData, layout: Layout):
     schur = _arrow_normal(jac_p, jac_x, pins, layout.size)[-1]
     cov_g = jax.vmap(lambda e: _dense_spd_solve(schur, e))(jnp.eye(n_global, dtype=y.dtype))
     n_named = len(layout.estimated)
+    free = _free(data, layout)
     out = []
     for c, (offset, size) in enumerate(slices):
-        block = cov_g[offset : offset + size, offset : offset + size]
+        # A fixed intrinsic's pin gives it a unit variance, uncoupled: not a variance.
+        keep = jnp.concatenate([free[c], jnp.ones(size - layout.size, y.dtype)])
+        block = cov_g[offset : offset + size, offset : offset + size] * jnp.outer(keep, keep)
         g = jnp.zeros((n_named + 6, size), y.dtype)
         g = g.at[:n_named, : layout.size].set(named_jacobian(data.K0[c], layout))
         if c:
