@@ -135,8 +135,10 @@ def outline_offsets(pts, conics):
 
 def calibrate_set(images, max_spheres):
     """Detect (at most `max_spheres` per photo, as `jaxcal demo` does with the known count) and
-    calibrate as `calibrate_images`, on a fixed padded shape (one compile)."""
+    calibrate as `calibrate_images` (poor fits left out, σ at least the jackknife's), on a fixed
+    padded shape (one compile)."""
     from jaxcal import Status, calibrate, detect_spheres
+    from jaxcal._images import jackknife_std, widen
     from jaxcal.photos.frames import stack_contours
 
     contours = [
@@ -167,6 +169,10 @@ def calibrate_set(images, max_spheres):
             np.argmax(np.where(flagged, np.asarray(cal.fit_excess), -np.inf)), flagged.shape
         )
         used[i, j] = False
+    if int(cal.status) in (Status.OK, Status.UNDETERMINED, Status.POOR_FIT):
+        spread = jackknife_std(points, used, refine=True)
+        if spread is not None:
+            cal = widen(cal, spread)
     return cal, contours, used
 
 

@@ -7,9 +7,11 @@ y down, origin at the centre of the top-left pixel), camera frames x right, y do
 import warnings
 from typing import NamedTuple
 
+import equinox as eqx
+import jax.numpy as jnp
 import numpy as np
 
-from ._calibrate import calibrate
+from ._calibrate import calibrate, calibrate_batch
 from ._status import Status
 from .photos.camera_file import Camera
 from .photos.frames import detect_frames, stack_contours
@@ -20,6 +22,14 @@ MIN_SPHERE_IMAGES = 3
 image's support plane needs two other sphere images for its vanishing line, and gives two
 constraints on ω; 3 planes fix ω's 5 unknowns (2 suffice with zero skew, 1 with zero skew and a
 known principal point), so 3 sphere images are the least in every case."""
+
+
+JACKKNIFE_GROUPS = 32
+"""At most this many leave-out groups for the jackknife σ (sphere images dealt round-robin
+into groups when there are more)."""
+
+JACKKNIFE_CHUNK = 8
+"""Leave-out calibrations compiled and run together (`calibrate_batch`'s `chunk`)."""
 
 
 class CalibrationRun(NamedTuple):
@@ -44,6 +54,9 @@ class CalibrationRun(NamedTuple):
     left_out: dict | None = None
     """`{(v, s): reason}` for the detected outlines left out of the calibration (poor fits),
     for `write_report(left_out=...)`."""
+    jackknife: dict | None = None
+    """The leave-one-out (jackknife) standard deviation of every estimated parameter, which
+    the calibration's `std` is at least; None when not computed."""
 
 
 def calibrate_images(
@@ -57,6 +70,7 @@ def calibrate_images(
     refine=True,
     detect_options=None,
     drop_poor_fits=True,
+    jackknife=True,
     log=None,
     every=1,
     frames=None,
@@ -78,6 +92,10 @@ def calibrate_images(
     - `method`, `constraints`, `principal_point`, `distortion`, `refine`: as for `calibrate`.
     - `detect_options`: passed to `detect_spheres` (`max_spheres`, `min_radius`, ...).
     - `drop_poor_fits`: leave out poorly fitting sphere images one at a time (above).
+    - `jackknife`: with `refine`, widen each parameter's σ to at least its jackknife σ over
+      the sphere images (`jackknife_std`): the spread of the calibration when one image (or
+      one group of images) is left out, which measures what a single wrong outline does to K
+      whether or not its residual shows it.
     - `log`: a function of one string told each step (e.g. `print`); None: silent.
 
     **Returns:** a `CalibrationRun`.
@@ -154,7 +172,80 @@ def calibrate_images(
         cal, caught = run(used)
     for w in caught:
         warnings.warn_explicit(w.message, w.category, w.filename, w.lineno)
-    return CalibrationRun(cal, images, contours, points, mask, used, size, names, left_out)
+    spread = None
+    returned = (Status.OK, Status.UNDETERMINED, Status.POOR_FIT)
+    if jackknife and refine and cal.std and cal.status in returned:
+        spread = jackknife_std(points, used, **options)
+        if spread is None:
+            log("too few sphere images for the jackknife σ; σ from the residuals alone")
+        else:
+            cal = widen(cal, spread)
+            log(
+                "σ at least the leave-one-out spread: "
+                + ", ".join(f"{name} {value:.3g}" for name, value in spread.items())
+            )
+    return CalibrationRun(cal, images, contours, points, mask, used, size, names, left_out, spread)
+
+
+def jackknife_std(points, used, **options) -> dict | None:
+    """The jackknife standard deviation of each refined parameter over the sphere images.
+
+    Each used sphere image (or, beyond `JACKKNIFE_GROUPS` of them, each group of images dealt
+    round-robin) is left out in turn and the camera recalibrated (`calibrate_batch`, the same
+    options); the standard deviation is `√((G − 1)/G · Σ (θ_g − θ̄)²)` over the G leave-outs
+    that return a result.
+
+    **Arguments:**
+
+    - `points`, `used`: `(V, S, N, 2)` pixels and the `(V, S, N)` mask of the calibration.
+    - `options`: `calibrate`'s keyword arguments (with `refine=True`).
+
+    **Returns:** `{name: σ}` for "fx", "fy", "skew", "u0", "v0", "k1", "k2" as estimated; None
+    with fewer than 4 sphere images or fewer than 3 leave-outs that return a result.
+    """
+    images = np.argwhere(np.asarray(used).any(-1))
+    if len(images) < 4:
+        return None
+    groups = min(len(images), JACKKNIFE_GROUPS)
+    masks = np.repeat(np.asarray(used)[None], groups, axis=0)
+    for k, (v, s) in enumerate(images):
+        masks[k % groups, v, s] = False
+    batch = np.repeat(np.asarray(points)[None], groups, axis=0)
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore")
+        cal = calibrate_batch(batch, masks, chunk=JACKKNIFE_CHUNK, **options)
+    status = np.asarray(cal.status)
+    ok = np.isin(status, [int(Status.OK), int(Status.UNDETERMINED), int(Status.POOR_FIT)])
+    if ok.sum() < 3:
+        return None
+    g = int(ok.sum())
+    spread = {}
+    for i, name in enumerate(cal.parameter_names):
+        x = _parameter(cal, name, i)[ok]
+        spread[name] = float(np.sqrt((g - 1) / g * np.sum((x - x.mean()) ** 2)))
+    return spread
+
+
+def _parameter(cal, name, i):
+    """The values of parameter `name` (the `i`-th estimated) over a batch of calibrations."""
+    K, dist = np.asarray(cal.K, float), np.asarray(cal.dist, float)
+    index = {"fx": (0, 0), "fy": (1, 1), "skew": (0, 1), "u0": (0, 2), "v0": (1, 2)}
+    if name in index:
+        return K[(slice(None), *index[name])]
+    return dist[:, 0 if name == "k1" else 1]
+
+
+def widen(cal, spread: dict):
+    """`cal` with each parameter's σ at least `spread[name]` (the covariance scaled by the same
+    factors on both sides, so the correlations are kept)."""
+    names = cal.parameter_names
+    factor = np.array(
+        [max(1.0, spread.get(n, 0.0) / max(float(cal.std[n]), 1e-300)) for n in names]
+    )
+    cov = np.asarray(cal.cov, float) * np.outer(factor, factor)
+    dtype = cal.cov.dtype
+    std = {n: jnp.asarray(float(cal.std[n]) * f, dtype) for n, f in zip(names, factor, strict=True)}
+    return eqx.tree_at(lambda c: (c.std, c.cov), cal, (std, jnp.asarray(cov, dtype)))
 
 
 def locate_images(

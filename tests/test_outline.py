@@ -114,3 +114,33 @@ def test_sigma_covers_the_error(monte_carlo, tau):
     assert ok.mean() > 0.9
     rms = np.sqrt(np.mean(z**2, axis=0))
     assert np.all(rms < 1.25) and np.all(rms > 0.75), rms
+
+
+def test_jackknife_std_is_the_leave_one_out_spread():
+    """`jackknife_std` against an explicit loop of `calibrate` with one sphere image left out
+    at a time, and `widen` keeps the correlations while raising σ to it."""
+    from jaxcal._images import jackknife_std, widen
+
+    rig = synth.random_rig(jax.random.PRNGKey(5), 3, 2, 100, noise_px=0.5)
+    points, mask = np.asarray(rig.points), np.asarray(rig.mask)
+    spread = jackknife_std(points, mask, refine=True)
+    estimates = []
+    for v in range(3):
+        for s in range(2):
+            m = mask.copy()
+            m[v, s] = False
+            K = np.asarray(jaxcal.calibrate(points, m, refine=True).K)
+            estimates.append([K[0, 0], K[1, 1], K[0, 1], K[0, 2], K[1, 2]])
+    x = np.array(estimates)
+    g = len(x)
+    expected = np.sqrt((g - 1) / g * np.sum((x - x.mean(0)) ** 2, axis=0))
+    np.testing.assert_allclose(
+        [spread[n] for n in ("fx", "fy", "skew", "u0", "v0")], expected, rtol=1e-6
+    )
+    cal = jaxcal.calibrate(points, mask, refine=True)
+    wide = widen(cal, spread)
+    for n in cal.parameter_names:
+        assert float(wide.std[n]) == pytest.approx(max(float(cal.std[n]), spread[n]), rel=1e-12)
+    corr = lambda c: np.asarray(c.cov) / np.outer(np.sqrt(np.diag(c.cov)), np.sqrt(np.diag(c.cov)))  # noqa: E731
+    np.testing.assert_allclose(corr(wide), corr(cal), atol=1e-12)
+    assert jackknife_std(points[:1, :1], mask[:1, :1], refine=True) is None  # too few images
