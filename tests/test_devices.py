@@ -81,8 +81,9 @@ def results(tmp_path_factory):
     subprocess runs)."""
     path = tmp_path_factory.mktemp("devices") / "out.npz"
     env = dict(os.environ, XLA_FLAGS=f"{_devices.HOST_DEVICE_FLAG}=2")
-    if jax.config.jax_compilation_cache_dir:
-        env.setdefault("JAX_COMPILATION_CACHE_DIR", jax.config.jax_compilation_cache_dir)
+    # A compilation cache of its own: the one-device workers' persistent cache is not shared
+    # with a process whose programs are compiled for other devices.
+    env["JAX_COMPILATION_CACHE_DIR"] = str(tmp_path_factory.mktemp("two_device_cache"))
     tests = os.path.dirname(__file__)
     proc = subprocess.Popen(
         [sys.executable, "-c", SCRIPT, str(path), tests],

@@ -66,6 +66,9 @@ def kernel_env(tmp_path_factory):
     # The tests' cache (tests/conftest.py), shared by the xdist workers' kernels.
     shared = jax.config.jax_compilation_cache_dir
     os.environ.setdefault("JAX_COMPILATION_CACHE_DIR", shared or str(cache))
+    # One device for the kernels and the commands they run (`jaxcal` would make one a core),
+    # as for the workers whose cache they share.
+    os.environ.setdefault("XLA_FLAGS", "--xla_force_host_platform_device_count=1")
     # The inline backend, so that the figures are outputs (Agg would draw nothing).
     os.environ["MPLBACKEND"] = "module://matplotlib_inline.backend_inline"
     yield

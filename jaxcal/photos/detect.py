@@ -743,15 +743,26 @@ def _drop_nested(found, rejected=()):
     highlight's edge or an occluder's edge. Of such a pair the one with the smaller
     `coverage` (supported fraction of its ellipse) goes. A nearer sphere in front of a
     farther one lies inside the farther one's ellipse but shares at most the two points
-    where the outlines cross, so both stay.
+    where the outlines cross, so both stay. An outline inside another (four fifths of its points
+    more than 1 px within its ellipse) and of less than half its size is the edge of a
+    highlight or of the shading within that sphere, and goes too (a sphere of less than half
+    the image size wholly in front of another is not found).
     """
 
     def nested(a, b):
         d = _sampson(_ellipse_to_conic(b["ellipse"]), a["points"])
         return np.mean(d < 1.0) > 0.5 and np.mean(np.abs(d) < 1.0) >= 0.2
 
+    def size(f):
+        return np.sqrt(abs(f["ellipse"][2] * f["ellipse"][3]))
+
+    def enclosed(a, b):
+        d = _sampson(_ellipse_to_conic(b["ellipse"]), a["points"])
+        return size(a) < 0.5 * size(b) and np.mean(d < -1.0) >= 0.8
+
     found = [f for f in found
              if not any(nested(f, g) or nested(g, f) for g in rejected)]  # fmt: skip
+    found = [f for f in found if not any(enclosed(f, g) for g in found if g is not f)]
     order = sorted(range(len(found)), key=lambda i: -found[i]["coverage"])
     kept = []
     for i in order:
