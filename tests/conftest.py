@@ -1,21 +1,12 @@
-import os
-import tempfile
-from pathlib import Path
-
 import jax
 import pytest
 
 jax.config.update("jax_enable_x64", True)
 jax.config.update("jax_numpy_rank_promotion", "raise")
-# One persistent compilation cache for the xdist workers (and the notebooks' kernels,
-# tests/test_notebooks.py): a program compiled by one is loaded by the others.
-jax.config.update(
-    "jax_compilation_cache_dir",
-    os.environ.get(
-        "JAX_COMPILATION_CACHE_DIR", str(Path(tempfile.gettempdir()) / "jaxcal-jax-cache")
-    ),
-)
-jax.config.update("jax_persistent_cache_min_compile_time_secs", 0.5)
+# No persistent compilation cache: with several processes compiling at once (the xdist
+# workers, the notebooks' kernels, study subprocesses) reading and writing it crashed workers
+# inside JAX's cache code. Every process compiles for itself (XLA's compilation is
+# deterministic, so the programs are the same).
 
 # The slowest files first, so that the two xdist workers (`--dist loadgroup`, pyproject.toml)
 # finish together rather than one running a long file alone at the end. Each file is one xdist

@@ -56,16 +56,15 @@ def test_notebook_matches_source(name):
 @pytest.fixture(scope="module")
 def kernel_env(tmp_path_factory):
     """Environment for the kernels: quick settings, this checkout first on the path, one
-    compilation cache for all notebooks of the run."""
-    cache = tmp_path_factory.mktemp("jax_cache")
+    device for the kernels and the commands they run."""
     saved = dict(os.environ)
     os.environ["JAXCAL_NOTEBOOK_QUICK"] = "1"
     os.environ["PYTHONPATH"] = os.pathsep.join(
         [str(ROOT), *filter(None, [saved.get("PYTHONPATH")])]
     )
-    # The tests' cache (tests/conftest.py), shared by the xdist workers' kernels.
-    shared = jax.config.jax_compilation_cache_dir
-    os.environ.setdefault("JAX_COMPILATION_CACHE_DIR", shared or str(cache))
+    # The tests' persistent compilation cache, where there is one (tests/conftest.py).
+    if jax.config.jax_compilation_cache_dir:
+        os.environ.setdefault("JAX_COMPILATION_CACHE_DIR", jax.config.jax_compilation_cache_dir)
     # One device for the kernels and the commands they run (`jaxcal` would make one a core),
     # as for the workers whose cache they share.
     os.environ.setdefault("XLA_FLAGS", "--xla_force_host_platform_device_count=1")

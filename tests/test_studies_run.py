@@ -53,11 +53,9 @@ PLAN = _compute.make_plan(load_config(CONFIG))
 
 def subprocess_env() -> dict:
     """The environment of the study's subprocesses and Dask workers: the tests' compilation
-    cache, so that they run the very programs this process compiled (bit-identical stores)."""
-    return {
-        "JAX_COMPILATION_CACHE_DIR": jax.config.jax_compilation_cache_dir,
-        "JAX_PERSISTENT_CACHE_MIN_COMPILE_TIME_SECS": "0.5",
-    }
+    cache where there is one (they compile the same programs either way)."""
+    cache = jax.config.jax_compilation_cache_dir
+    return {"JAX_COMPILATION_CACHE_DIR": cache} if cache else {}
 
 
 def arrays(store) -> dict[str, np.ndarray]:
