@@ -1,3 +1,6 @@
+import gc
+from pathlib import Path
+
 import jax
 import pytest
 
@@ -32,3 +35,35 @@ def pytest_collection_modifyitems(config, items):
         if group == "test_notebooks.py" and hasattr(item, "callspec"):
             group = f"{group}::{item.callspec.id}"
         item.add_marker(pytest.mark.xdist_group(group))
+
+
+# Every program XLA's CPU backend compiles keeps its code in thousands of small memory maps
+# (~2,500 for a refinement program), and the kernel refuses a process more than
+# `vm.max_map_count` of them (65,530 by default): a worker that compiles the whole suite's
+# programs crashes inside XLA past about half of it. The compiled programs are dropped (and
+# their maps released) once a worker holds more than `MAX_MAPS`; the tests that follow compile
+# what they need again.
+MAX_MAPS = 30_000
+_MAPS = Path("/proc/self/maps")
+
+
+def _map_count() -> int | None:
+    try:
+        with _MAPS.open("rb") as f:
+            return sum(1 for _ in f)
+    except OSError:
+        return None
+
+
+@pytest.hookimpl(hookwrapper=True)
+def pytest_runtest_teardown(item, nextitem):
+    yield
+    count = _map_count()
+    if count is None:
+        # No /proc (not Linux): drop them at the end of every file instead.
+        if nextitem is not None and nextitem.path == item.path:
+            return
+    elif count <= MAX_MAPS:
+        return
+    jax.clear_caches()
+    gc.collect()

@@ -294,16 +294,20 @@ def _camera_covariance(jac, data: RefineData, layout: Layout, *, internal: bool 
     return g @ cov_p @ g.T
 
 
-def outline_mode_rows(y, data: RefineData, layout: Layout):
+def outline_mode_rows(y, data: RefineData, layout: Layout, r=None):
     """The residuals' response to each sphere image's five unit outline modes
     (`jaxcal.refine.outline.outline_modes`) at the parameters `y`, and each image's residual
     sum of squares beyond its own ellipse fit.
+
+    `r` is `residuals(y, data, layout)` where the caller has it (computed here otherwise).
 
     **Returns:** `(mode_rows, excess)`: `(M, r, 5)` (r = 5 ellipse residuals, or one per point
     with `layout.per_point`; 0 for images not used) and `(M,)` pixels².
     """
     K, dist, q, _ = _unpack(y, data, layout)
     m, n = data.points.shape[:2]
+    if r is None:
+        r = residuals(y, data, layout)
     if layout.per_point:
         # A point moved by δ along the outline's normal changes its Sampson distance by
         # |∂r/∂x| δ.
@@ -314,8 +318,8 @@ def outline_mode_rows(y, data: RefineData, layout: Layout):
         grad = jax.vmap(gradient)(q, data.points, data.weight)
         modes = jax.vmap(outline_modes)(data.points, data.weight)
         mode_rows = safe_norm(grad)[:, :, None] * jnp.swapaxes(modes, 1, 2)
-        r = residuals(y, data, layout)[: m * n].reshape(m, n)
-        excess = jnp.sum(r * r, axis=1) - data.fits.ssr_px
+        r_points = r[: m * n].reshape(m, n)
+        excess = jnp.sum(r_points * r_points, axis=1) - data.fits.ssr_px
     else:
         # The whitened ellipse residuals `U (e_pred − e_fit) / scale` move with the fit of the
         # moved points: `Δe = (JₑᵀJₑ)⁻¹ Jₑᵀ Δr` (Jₑ the points' Sampson Jacobian at the fit,
@@ -332,19 +336,19 @@ def outline_mode_rows(y, data: RefineData, layout: Layout):
             return fit.sqrt_info @ delta
 
         mode_rows = jax.vmap(rows)(data.fits, data.points, data.weight)
-        r = residuals(y, data, layout)[: 5 * m].reshape(m, 5)
-        excess = jnp.sum(r * r, axis=1)
+        r_ellipse = r[: 5 * m].reshape(m, 5)
+        excess = jnp.sum(r_ellipse * r_ellipse, axis=1)
     mode_rows = jnp.where(data.usable[:, None, None], mode_rows, 0.0)
     return mode_rows, jnp.where(data.usable, excess, 0.0)
 
 
-def _outline_error(y, jac, cov_p, data: RefineData, layout: Layout):
+def _outline_error(y, r, jac, cov_p, data: RefineData, layout: Layout):
     """τ² and the covariance of `layout.estimated` that outline errors add
-    (`jaxcal.refine.outline`), at the solution `y` with residual Jacobian `jac` and camera
-    covariance `cov_p` (internal units, unit noise)."""
+    (`jaxcal.refine.outline`), at the solution `y` with residuals `r`, residual Jacobian `jac`
+    and camera covariance `cov_p` (internal units, unit noise)."""
     m = data.points.shape[0]
     usable = data.usable.astype(y.dtype)
-    mode_rows, excess = outline_mode_rows(y, data, layout)
+    mode_rows, excess = outline_mode_rows(y, data, layout, r)
     image_rows = jac[: m * mode_rows.shape[1]].reshape(m, mode_rows.shape[1], -1)
     count = jnp.sum(usable * (data.fits.count - 5))
     sigma2 = jnp.sum(jnp.where(data.usable, data.fits.ssr_px, 0.0)) / jnp.maximum(count, 1.0)
@@ -416,7 +420,7 @@ def refine(
         g = named_jacobian(data.K0, layout)
         cov = sigma2 * (g @ cov_p @ g.T)
         if outline:
-            outline_var, outline_cov = _outline_error(y, jac, cov_p, data, layout)
+            outline_var, outline_cov = _outline_error(y, r, jac, cov_p, data, layout)
             cov = cov + outline_cov
         else:
             outline_var = jnp.zeros(data.usable.shape, y.dtype)
