@@ -106,27 +106,13 @@ nh.print_table(f"jaxcal, σ = {SIGMA} px: mean (|mean − truth| / truth, %)", r
 for m, s in stats.items():
     print(f"  {m:12s} {s['selection']}")
 print()
-nh.print_table(
+nh.print_intervals(
     "Signed bias of the mean, 100 (mean − truth) / truth in %, [95 % interval, scenes resampled]",
-    {
-        m: [
-            nh.interval(b, lo, hi)
-            for b, lo, hi in zip(s["bias"], s["bias_lo"], s["bias_hi"], strict=False)
-        ]
-        for m, s in stats.items()
-    },
-    width=24,
+    stats,
+    "bias",
 )
-nh.print_table(
-    "RMSE / CRLB (each trial's error over its scene's bound) [95 % χ² interval]",
-    {
-        m: [
-            nh.interval(r, lo, hi)
-            for r, lo, hi in zip(s["ratio"], s["ratio_lo"], s["ratio_hi"], strict=False)
-        ]
-        for m, s in stats.items()
-    },
-    width=24,
+nh.print_intervals(
+    "RMSE / CRLB (each trial's error over its scene's bound) [95 % χ² interval]", stats, "ratio"
 )
 
 # %% [markdown]

@@ -69,13 +69,7 @@ t0 = time.time()
 for i, r in enumerate(RADII_MM):
     res = studies.estimate_all(points_mm(jax.random.PRNGKey(100 + i), SIGMA, r))
     bound = nh.crlb_std(scenes_mm / r, N_POINTS, SIGMA)  # unit spheres at centre / radius
-    b = bound[scene_of]
-    by_radius[float(r)] = {
-        "stats": {m: nh.summarise(K, st, b, scene_of) for m, (K, st) in res.items()},
-        "rms_bound": np.sqrt(np.mean(bound**2, axis=0)),
-        "scene_bound": bound,
-        "raw": res,
-    }
+    by_radius[float(r)] = nh.sweep_point(res, bound, scene_of)
 print(f"{len(RADII_MM)} radii x {N_SCENES * PER_SCENE} trials in {time.time() - t0:.1f} s")
 
 
@@ -152,13 +146,7 @@ for i, n in enumerate(N_IMAGES):
     res = studies.estimate_all(pts, mask, VIEW_ESTIMATORS)
     weight = np.repeat(np.asarray(used, float), 3)[None].repeat(N_SCENES_V, 0)
     bound = nh.crlb_std(scenes_v / R_VIEWS, N_POINTS, SIGMA, weight)
-    b = bound[scene_of_v]
-    by_views[int(n)] = {
-        "stats": {m: nh.summarise(K, st, b, scene_of_v) for m, (K, st) in res.items()},
-        "rms_bound": np.sqrt(np.mean(bound**2, axis=0)),
-        "scene_bound": bound,
-        "raw": res,
-    }
+    by_views[int(n)] = nh.sweep_point(res, bound, scene_of_v)
 print(
     f"{len(N_IMAGES)} image counts x {N_SCENES_V * PER_SCENE_V} trials in {time.time() - t0:.1f} s"
 )

@@ -281,6 +281,32 @@ def interval(value, lo, hi, digits=2):
     return f"{value:.{digits}f} [{lo:.{digits}f}, {hi:.{digits}f}]"
 
 
+def print_intervals(title, stats, key, width=24):
+    """Print `title` and, per estimator of `stats` (`summarise`'s output by name), the values
+    `key` with their intervals `key_lo`, `key_hi`."""
+    rows = {
+        m: [
+            interval(v, lo, hi)
+            for v, lo, hi in zip(s[key], s[f"{key}_lo"], s[f"{key}_hi"], strict=True)
+        ]
+        for m, s in stats.items()
+    }
+    print_table(title, rows, width=width)
+
+
+def sweep_point(results, bound, groups):
+    """One point of a sweep: `summarise` of every estimator's `(K, status)` in `results` against
+    the per-trial bound `bound[groups]` (trials grouped by scene `groups`), the scenes' RMS
+    bound, the scenes' bounds and the raw results."""
+    b = bound[groups]
+    return {
+        "stats": {m: summarise(K, st, b, groups) for m, (K, st) in results.items()},
+        "rms_bound": np.sqrt(np.mean(bound**2, axis=0)),
+        "scene_bound": bound,
+        "raw": results,
+    }
+
+
 def conclusions(lines):
     """Print the notebook's conclusions, one numbered line each (the numbers filled in)."""
     print("Conclusions")
