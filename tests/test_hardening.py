@@ -14,7 +14,7 @@ from pathlib import Path
 import jax
 import numpy as np
 import pytest
-from hypothesis import HealthCheck, given, settings
+from hypothesis import HealthCheck, example, given, settings
 from hypothesis import strategies as st
 
 from jaxcal import Status, calibrate, calibrate_batch, synth
@@ -619,6 +619,8 @@ def rig_pool():
     ),
     noise=st.floats(0.0, 1.0),
 )
+# A clean but ill-conditioned rig (63) whose linear K misfits one image at 1 px (POOR_FIT alone).
+@example(picks=[63, 0, 1, 2, 3, 4, 5, 6], faults=[None] * PROPERTY_BATCH, noise=1.0)
 def test_property_batch_status_finite_deterministic(rig_pool, picks, faults, noise):
     points, mask, K, unit = rig_pool
     p, m, k = points[picks] + noise * unit[picks], mask[picks].copy(), K[picks]
@@ -636,8 +638,16 @@ def test_property_batch_status_finite_deterministic(rig_pool, picks, faults, noi
         again = calibrate_batch(p, m)
     assert_finite(cal)
     check_statuses(cal, rigs, expected)
+    # The rigs left clean come out as they do on their own (one bad rig never spoils a batch),
+    # and exact contours give OK. (Noisy ones may be POOR_FIT on their own: an ill-conditioned
+    # rig's linear K can misfit an image at 1 px.)
     clean = [i for i, how in enumerate(faults) if how is None]
-    assert np.all(np.asarray(cal.status)[clean] == Status.OK)
+    if clean:
+        alone = calibrate_batch(p[clean], m[clean])
+        np.testing.assert_array_equal(np.asarray(cal.status)[clean], np.asarray(alone.status))
+        np.testing.assert_array_equal(np.asarray(cal.K)[clean], np.asarray(alone.K))
+        if noise == 0.0:
+            assert np.all(np.asarray(alone.status) == Status.OK)
     for a, b in zip(jax.tree.leaves(cal), jax.tree.leaves(again), strict=True):
         np.testing.assert_array_equal(np.asarray(a), np.asarray(b))
 
