@@ -35,6 +35,7 @@ import numpy as np
 
 from ._calibrate import calibrate_batch
 from ._cameras import RigCalibration, calibrate_cameras
+from ._rig_jackknife import rig_jackknife_std, widen_rig
 from .photos.frames import progress, read_frames, stack_contours
 from .photos.rig_file import Rig, RigCamera
 
@@ -80,6 +81,9 @@ class RigRun(NamedTuple):
     """Name -> {frame index: image} for a few evenly spaced frames of each source (reports)."""
     radius: float
     """The balls' radius (the unit of the poses)."""
+    jackknife: np.ndarray | None = None
+    """`(C, n)` per camera the jackknife σ of `calibration.parameter_names` over the instants
+    (`rig_jackknife_std`), to which `calibration`'s σ was widened; None without it."""
 
 
 # --- frames ----------------------------------------------------------------------------------
@@ -460,6 +464,7 @@ def calibrate_rig_images(
     detect_options=None,
     log=None,
     keep_images: int = 4,
+    jackknife: bool = True,
 ) -> RigRun:
     """Calibrate a rig of synchronised cameras from their videos or photos of moving balls.
 
@@ -482,6 +487,10 @@ def calibrate_rig_images(
     - `detect_options`: passed to `detect_spheres` (`max_spheres`, `min_radius`, ...).
     - `log`: a function of one string told each step (e.g. `print`); None: silent.
     - `keep_images`: about how many frames per source `RigRun.images` keeps (reports).
+    - `jackknife`: widen each camera's σ to at least its jackknife σ over the instants
+      (`rig_jackknife_std`: one joint calibration per instant left out, at most
+      `RIG_JACKKNIFE_GROUPS`), which covers the outlines' shared errors that σ̂² (JᵀJ)⁻¹ misses
+      (on rendered rigs the errors were about twice that σ).
 
     **Returns:** a `RigRun`.
 
@@ -580,6 +589,16 @@ def calibrate_rig_images(
             posed = [c for c in posed if c != posed[k]]
             continue
         break
+    spread = None
+    if jackknife:
+        log(f"jackknife σ: recalibrating with each of the {len(frames)} instants left out")
+        radii = np.full(points.shape[2], radius)
+        options = dict(radii=radii, method=method, distortion=distortion, **fixed)
+        spread = rig_jackknife_std(calibration, points, mask, **options)
+        if spread is None:
+            log("too few instants for the jackknife σ; σ from the residuals alone")
+        else:
+            calibration = widen_rig(calibration, spread)
     n_images = int(mask.any(-1).sum())
     posed_names = tuple(names[c] for c in posed)
     posed_sizes = tuple(sizes[n] for n in posed_names)
@@ -601,6 +620,7 @@ def calibrate_rig_images(
         posed_sizes,
         images,
         radius,
+        spread,
     )
 
 
