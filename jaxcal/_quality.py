@@ -71,35 +71,3 @@ def fit_excess(
 def per_image_ellipse_ssr(points: Float[Array, "V S N 2"], use: Bool[Array, "V S N"]):
     """`ellipse_ssr` of every sphere image of a rig."""
     return jax.vmap(jax.vmap(ellipse_ssr))(points, use)
-
-
-def misfit_scale(
-    excess: Float[Array, "*M"], used: Bool[Array, "*M"], n_parameters: int
-) -> Float[Array, ""]:
-    """The factor on the covariance for misfit that the point noise does not explain.
-
-    `σ̂² (JᵀJ)⁻¹` treats every contour point as independent. A photo's outlines also carry
-    errors shared by the points of one sphere image (an edge displaced by shading, blur or a
-    dark limb, a highlight on the outline): each image's outline is then a slightly wrong
-    ellipse, which the point noise does not account for and which moves K far more than
-    independent noise of the same size. Between nested models (every image its own ellipse,
-    5 parameters each; sphere images of one K, 3 each plus the intrinsics) the summed excess
-    `Σ e` is χ² with `ν = 2M − p` degrees of freedom under the point-noise model (`M` images,
-    `p` estimated parameters; Monte Carlo: mean 13.2 for ν = 13, 19.3 for ν = 19), and
-    `Σ e / ν` estimates how many times more variance the image-level errors carry than the
-    noise model says (the Birge ratio). The covariance is scaled by it when it exceeds 1, so
-    σ is never shrunk.
-
-    **Arguments:**
-
-    - `excess`: `fit_excess` of every sphere image; `used`: the images it counts.
-    - `n_parameters`: `p`, the number of estimated intrinsic and distortion parameters.
-
-    **Returns:** the factor, ≥ 1 (1 when there are no more images than the fit needs).
-    """
-    dtype = excess.dtype
-    m = jnp.sum(used).astype(dtype)
-    dof = 2 * m - n_parameters
-    total = jnp.sum(jnp.where(used, excess, 0.0))
-    ratio = jnp.where(dof >= 1, total / jnp.maximum(dof, 1.0), 1.0)
-    return jnp.where(jnp.isfinite(ratio), jnp.maximum(ratio, 1.0), 1.0)
