@@ -186,6 +186,68 @@ def _centres_at(conics, K, sphere_status, radii):
     return jnp.where(ok[..., None], centres, 0.0)
 
 
+FOCAL_SCALES = np.exp(np.linspace(np.log(0.4), np.log(2.5), 81))
+"""The factors on each camera's linear focal lengths that `_consistent_focal_lengths` tries
+(2.3 % apart: the joint refinement does the rest)."""
+
+
+def _consistent_focal_lengths(single: Calibration, radii, iterations: int = 3) -> Calibration:
+    """Every camera's linear K with its focal lengths (fx, fy, skew) scaled so that the
+    distances between its sphere centres agree with the other cameras', and its centres at it.
+
+    A camera's linear focal length can be far off (tens of per cent, more for a camera that
+    sees its spheres nearly head-on), and its centres' depths are off with it, which the rigid
+    fits and the world centres inherit: the joint refinement then needs 25–30 steps where the
+    median rig needs 7. The distances between the centres of one rig are the same in every
+    camera's frame, and the spheres' known radius fixes their scale, so each camera's factor
+    is chosen from `FOCAL_SCALES` to minimise the squared log-differences of its distances to
+    the median of the other cameras' (`iterations` rounds, all cameras from factor 1). A focal
+    length moves a centre along its camera's line of sight only, and the cameras look from
+    different directions, so even a common error of every camera shows in the distances
+    (measured on `random_camera_rig`'s layout: linear fx errors of median 5.9 %, up to 143 %,
+    become 0.6 %, up to 2.6 %; the joint refinement's steps per chunk of 4 rigs 14.1 → 6.9).
+    A camera with fewer than 3 pairs of centres shared with the others keeps its K.
+    """
+    n_cameras = single.K.shape[0]
+    dtype = single.K.dtype
+    scales = jnp.asarray(FOCAL_SCALES, dtype)
+
+    focal = (np.arange(3)[:, None] < 2) & (np.arange(3)[None, :] < 2)  # fx, skew, fy
+
+    def centres(scale, c):
+        K = jnp.where(focal, single.K[c] * scale, single.K[c])
+        return _centres_at(single.conics[c], K, single.sphere_status[c], radii)
+
+    cameras = jnp.arange(n_cameras)
+    X = jax.vmap(lambda f: jax.vmap(lambda c: centres(f, c))(cameras))(scales)
+    X = X.reshape(scales.shape[0], n_cameras, -1, 3)  # (G, C, M, 3)
+    seen = jnp.all(jnp.isfinite(X), -1) & jnp.any(X != 0, -1)
+    m = X.shape[2]
+    distance = jnp.linalg.norm(X[:, :, :, None, :] - X[:, :, None, :, :], axis=-1)
+    pair = seen[:, :, :, None] & seen[:, :, None, :] & ~jnp.eye(m, dtype=bool)[None, None]
+    valid = jnp.all(pair, axis=0) & jnp.all(distance > 0, axis=0)  # (C, M, M)
+    log_d = jnp.log(jnp.where(valid[None], distance, 1.0))
+    index = jnp.full(n_cameras, jnp.argmin(jnp.abs(scales - 1.0)))
+    for _ in range(iterations):
+        current = jnp.where(valid, log_d[index, cameras], jnp.nan)  # (C, M, M)
+        chosen = []
+        for c in range(n_cameras):
+            others = np.array([k for k in range(n_cameras) if k != c])
+            reference = jnp.nanmedian(current[others], axis=0)
+            ok = valid[c] & jnp.isfinite(reference)
+            cost = jnp.sum(jnp.where(ok[None], (log_d[:, c] - reference[None]) ** 2, 0.0), (1, 2))
+            enough = jnp.sum(ok) >= 6  # 3 pairs, each counted twice
+            chosen.append(jnp.where(enough, jnp.argmin(cost), index[c]))
+        index = jnp.stack(chosen)
+    factor = scales[index]
+    K = jnp.where(focal[None], single.K * factor[:, None, None], single.K)
+    K = jnp.where(jnp.all(jnp.isfinite(K), axis=(1, 2))[:, None, None], K, single.K)
+    centres_new = jax.vmap(_centres_at, in_axes=(0, 0, 0, None))(
+        single.conics, K, single.sphere_status, radii
+    )
+    return eqx.tree_at(lambda c: (c.K, c.centres), single, (K, centres_new))
+
+
 def _generic_start(points, mask, sphere_status, conics, radii):
     """`calibrate`'s generic camera (where the linear solution failed) from the used sphere
     images, and the sphere centres at that K."""
@@ -252,6 +314,7 @@ def _rig_start(
         planes="all",
     )
     single = jax.vmap(lambda p, k: one(p, k, None, radii))(points, mask)
+    single = _consistent_focal_lengths(single, radii)
     # A camera whose linear ω is indefinite (strong barrel distortion makes sphere images
     # round) starts from a generic camera instead; the joint problem determines it.
     rescue = single.status == Status.NOT_POSITIVE_DEFINITE

@@ -9,6 +9,7 @@ add the second stage with distortion (and, on their smaller rigs, a first stage 
 
 import functools
 
+import equinox as eqx
 import jax
 import jax.numpy as jnp
 import numpy as np
@@ -476,3 +477,43 @@ def test_fixed_intrinsics_validation():
         calibrate_cameras(pts, radii=[1.0] * 3, K=[None, np.ones((3, 3))])
     with pytest.raises(ValueError, match="principal_point"):
         calibrate_cameras(pts, radii=[1.0] * 3, principal_point=[(1.0, np.nan), None])
+
+
+def test_focal_lengths_made_consistent_across_cameras():
+    """The start's focal scale from the distances between sphere centres, which every camera
+    shares: a camera whose focal lengths are 60 % too long is brought back to within the grid's
+    step, the exact cameras keep factor 1, a camera that sees no centre with the others keeps
+    its K.
+    Oracle: the rig's exact truth (noise-free linear calibrations are exact)."""
+    from jaxcal._calibrate import calibrate_rig
+    from jaxcal._cameras import FOCAL_SCALES, _centres_at, _consistent_focal_lengths
+
+    rig = random_camera_rig(jax.random.PRNGKey(4), 5, 6, 3, 64)
+    radii = rig.radii
+    single = jax.vmap(lambda p, m: calibrate_rig(p, m, None, radii))(rig.points, rig.mask)
+    np.testing.assert_allclose(single.K, rig.K, rtol=1e-8)
+    focal = (np.arange(3)[:, None] < 2) & (np.arange(3)[None, :] < 2)
+    K = np.array(single.K)
+    K[1] = np.where(focal, K[1] * 1.6, K[1])
+    status = np.array(single.sphere_status)
+    status[3, :] = Status.TOO_FEW_POINTS  # camera 3 uses no image: nothing to compare
+    centres = jax.vmap(_centres_at, in_axes=(0, 0, 0, None))(
+        single.conics, jnp.asarray(K), jnp.asarray(status), radii
+    )
+    bad = eqx.tree_at(
+        lambda c: (c.K, c.centres, c.sphere_status),
+        single,
+        (jnp.asarray(K), centres, jnp.asarray(status)),
+    )
+    fixed = _consistent_focal_lengths(bad, radii)
+    step = FOCAL_SCALES[1] / FOCAL_SCALES[0]
+    ratio = np.asarray(fixed.K)[:, 0, 0] / np.asarray(rig.K)[:, 0, 0]
+    assert abs(np.log(ratio[1])) <= np.log(step), ratio
+    np.testing.assert_array_equal(np.asarray(fixed.K)[[0, 2, 4]], np.asarray(single.K)[[0, 2, 4]])
+    np.testing.assert_array_equal(np.asarray(fixed.K)[3], K[3])
+    # The principal point is not touched; the centres follow the new K.
+    np.testing.assert_array_equal(np.asarray(fixed.K)[1, :2, 2], K[1, :2, 2])
+    used = np.asarray(status[1]) == Status.OK
+    np.testing.assert_allclose(
+        np.asarray(fixed.centres)[1][used], np.asarray(rig.centres_camera)[1][used], rtol=0.02
+    )
