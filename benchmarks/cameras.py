@@ -10,7 +10,8 @@ cameras 1…C−1 (camera 0 is the world frame): rotation error (degrees, the pa
 2·arccos|⟨q0, q⟩|), translation error (% of the camera's distance to the workspace and % of
 its baseline to camera 0), |Δfx| / fx (%, every camera), and the reported 1-σ values, for
 
-- linear:  each camera's linear (ICP) calibration, posed by a rigid fit of its sphere centres;
+- linear:  each camera's linear (ICP) calibration, its focal lengths made consistent with the
+           other cameras' (the joint refinement's start), posed by a rigid fit of its centres;
 - single:  each camera refined alone (`calibrate(refine=True)`), posed the same way;
 - joint:   `calibrate_cameras` (the joint refinement of every K, pose and world centre).
 
@@ -120,7 +121,9 @@ def main(argv=None):
     ok = np.asarray(rigs.ok)
     status_ok = np.all(np.asarray(joint.status) == 0, axis=1)
     rows = {
-        "linear + rigid fit": figures(joint.R_single, joint.t_single, joint.single.K, rigs),
+        "linear, consistent f + rigid": figures(
+            joint.R_single, joint.t_single, joint.single.K, rigs
+        ),
         "single refined + rigid fit": figures(alone.R, alone.t, alone.single.K, rigs),
         "joint refinement": figures(joint.R, joint.t, joint.K, rigs),
     }

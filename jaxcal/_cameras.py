@@ -123,7 +123,8 @@ class RigCalibration(eqx.Module):
     """Per camera, the covariance of `parameter_names` (the camera's block of the joint one)."""
     single: Calibration
     """Every camera calibrated alone (leading axis `C`): its linear calibration, refined with
-    `refine_single=True`."""
+    `refine_single=True`; with the joint refinement, its focal lengths then scaled to agree
+    with the other cameras' (the joint problem's start, `_consistent_focal_lengths`)."""
     R_single: Float[Array, "*B C 3 3"]
     """Poses from the single-camera centres by the rigid fit, before the joint refinement."""
     t_single: Float[Array, "*B C 3"]
@@ -314,7 +315,9 @@ def _rig_start(
         planes="all",
     )
     single = jax.vmap(lambda p, k: one(p, k, None, radii))(points, mask)
-    single = _consistent_focal_lengths(single, radii)
+    if refine:
+        # The joint refinement's start: the cameras' focal lengths made consistent.
+        single = _consistent_focal_lengths(single, radii)
     # A camera whose linear ω is indefinite (strong barrel distortion makes sphere images
     # round) starts from a generic camera instead; the joint problem determines it.
     rescue = single.status == Status.NOT_POSITIVE_DEFINITE

@@ -365,8 +365,11 @@ def test_distorted_noise_free_rig_is_exact():
     np.testing.assert_allclose(out.dist[0], rigs.dist[0], atol=1e-8)
     np.testing.assert_allclose(out.centres[0], rigs.centres[0], atol=1e-9)
     assert np.all(out.rms_px[0] < 1e-6)
-    _, _, _, fx_single = errors(out, rigs, 0, single=True)
-    assert np.median(fx_single) > 0.2  # the linear K that the stages start from
+    # Each camera's linear K alone, from which the stages start (its focal lengths made
+    # consistent across the cameras first): tens of % off.
+    alone = jaxcal.calibrate_batch(rigs.points[0], rigs.mask[0], radii=rigs.radii[0])
+    fx_alone = np.abs(np.asarray(alone.K)[:, 0, 0] / np.asarray(rigs.K[0, :, 0, 0]) - 1)
+    assert np.nanmedian(fx_alone) > 0.2, fx_alone
 
 
 def test_distorted_rigs_recover_focal_length_distortion_and_poses():
