@@ -594,7 +594,9 @@ def calibrate_rig_images(
         log(f"jackknife σ: recalibrating with each of the {len(frames)} instants left out")
         radii = np.full(points.shape[2], radius)
         options = dict(radii=radii, method=method, distortion=distortion, **fixed)
-        spread = rig_jackknife_std(calibration, points, mask, **options)
+        spread = rig_jackknife_std(
+            calibration, mask, lambda m: calibrate_cameras(points, m, **options)
+        )
         if spread is None:
             log("too few instants for the jackknife σ; σ from the residuals alone")
         else:

@@ -14,7 +14,6 @@ import equinox as eqx
 import jax.numpy as jnp
 import numpy as np
 
-from ._cameras import POSE_NAMES, RigCalibration, calibrate_cameras
 from ._status import Status
 from .geometry.pose import quaternion_from_matrix
 
@@ -23,28 +22,29 @@ RIG_JACKKNIFE_GROUPS = 16
 calibration."""
 
 _RETURNED = (int(Status.OK), int(Status.UNDETERMINED), int(Status.POOR_FIT))
+_POSE = ("rx", "ry", "rz", "tx", "ty", "tz")
+"""`jaxcal._cameras.POSE_NAMES`: the rotation increment, then the translation."""
 _INTRINSIC = {"fx": (0, 0), "fy": (1, 1), "skew": (0, 1), "u0": (0, 2), "v0": (1, 2)}
 
 
-def rig_jackknife_std(
-    calibration: RigCalibration, points, mask, *, groups: int = RIG_JACKKNIFE_GROUPS, **options
-) -> np.ndarray | None:
+def rig_jackknife_std(calibration, mask, calibrate, *, groups: int = RIG_JACKKNIFE_GROUPS):
     """Per camera, the jackknife standard deviation of every parameter of
     `calibration.parameter_names` over the instants.
 
     Each instant that has a ball image (or, beyond `groups` of them, each group of instants
-    dealt round-robin) is left out in turn and the rig recalibrated (`calibrate_cameras` with
-    `options`, the same shapes: one compilation); `σ = √((G − 1)/G · Σ (θ_g − θ̄)²)` over the G
-    leave-outs in which the camera returns a result. Intrinsics and distortion as estimated;
+    dealt round-robin) is left out in turn and the rig recalibrated (`calibrate(mask)`, e.g.
+    `calibrate_cameras` on the same points: the same shapes, one compilation);
+    `σ = √((G − 1)/G · Σ (θ_g − θ̄)²)` over the G leave-outs in which the camera returns a
+    result. Intrinsics and distortion as estimated;
     the pose as the rotation increment `ω` of `R_g = rot(ω) R` (radians, the joint problem's
     chart) and the translation difference, both against `calibration`.
 
     **Arguments:**
 
-    - `calibration`: the rig calibrated on `points`, `mask`.
-    - `points`, `mask`: `(C, V, S, N, 2)` pixels and the `(C, V, S, N)` mask it used.
-    - `options`: `calibrate_cameras`' keyword arguments (`radii`, `method`, `distortion`, `K`,
-      `principal_point`).
+    - `calibration`: the `RigCalibration` of the rig with `mask`.
+    - `mask`: the `(C, V, S, N)` mask of the contour points it used.
+    - `calibrate`: the rig's `RigCalibration` from a mask of that shape (may raise
+      `ValueError`: that leave-out is skipped).
 
     **Returns:** `(C, n)` in `parameter_names` order (NaN for a camera with fewer than 3
     leave-outs that return it); None with fewer than 4 instants.
@@ -62,7 +62,7 @@ def rig_jackknife_std(
         try:
             with warnings.catch_warnings():
                 warnings.simplefilter("ignore")
-                cal = calibrate_cameras(points, trial, **options)
+                cal = calibrate(trial)
         except ValueError:
             continue  # without these instants a camera cannot be posed
         ok = np.isin(np.asarray(cal.status), _RETURNED)
@@ -80,7 +80,7 @@ def rig_jackknife_std(
     return np.where((count >= 3)[:, None], spread, np.nan)
 
 
-def _parameters(cal: RigCalibration, reference: RigCalibration, names) -> np.ndarray:
+def _parameters(cal, reference, names) -> np.ndarray:
     """`(C, n)` the values of `names` of `cal`, the pose as increments from `reference`."""
     K, dist = np.asarray(cal.K, float), np.asarray(cal.dist, float)
     R, t = np.asarray(cal.R, float), np.asarray(cal.t, float)
@@ -92,10 +92,11 @@ def _parameters(cal: RigCalibration, reference: RigCalibration, names) -> np.nda
             columns.append(K[(slice(None), *_INTRINSIC[name])])
         elif name in ("k1", "k2"):
             columns.append(dist[:, 0 if name == "k1" else 1])
-        elif name in POSE_NAMES[:3]:
-            columns.append(omega[:, POSE_NAMES.index(name)])
+        elif name in _POSE[:3]:
+            columns.append(omega[:, _POSE.index(name)])
         else:
-            columns.append(t[:, POSE_NAMES.index(name) - 3] - t0[:, POSE_NAMES.index(name) - 3])
+            axis = _POSE.index(name) - 3
+            columns.append(t[:, axis] - t0[:, axis])
     return np.stack(columns, axis=-1)
 
 
@@ -105,7 +106,7 @@ def _rotation_vector(R) -> np.ndarray:
     return 2.0 * q[1:] / q[0]
 
 
-def widen_rig(calibration: RigCalibration, spread) -> RigCalibration:
+def widen_rig(calibration, spread):
     """`calibration` with each camera's σ of each parameter at least `spread[c, i]` (NaN: kept);
     every camera's covariance scaled by the same factors on both sides (correlations kept)."""
     names = calibration.parameter_names

@@ -55,7 +55,7 @@ def _rigs(n_rigs):
 
 def _calibrated(rig, points, mask, radii):
     cal = calibrate_cameras(points, mask, radii=radii)
-    spread = rig_jackknife_std(cal, points, mask, radii=radii)
+    spread = rig_jackknife_std(cal, mask, lambda m: calibrate_cameras(points, m, radii=radii))
     return cal, spread
 
 
@@ -86,8 +86,9 @@ def test_widen_keeps_correlations_and_never_narrows():
 
 @pytest.mark.parametrize("n_rigs", [16])
 def test_jackknife_covers_shared_outline_errors(n_rigs):
-    """Outlines with a shared offset (0.1 px per mode; the point noise 0.3 px): σ̂² (JᵀJ)⁻¹ reports far too small a σ;
-    widened by the jackknife over the instants, the errors / σ of the intrinsics are near 1."""
+    """Outlines with a shared offset (0.1 px per mode; the point noise 0.3 px): σ̂² (JᵀJ)⁻¹
+    reports far too small a σ; widened by the jackknife over the instants, the errors / σ of
+    the intrinsics are near 1."""
     rigs, points, mask = _rigs(n_rigs)
     z_model, z_wide = [], []
     for b in range(n_rigs):
