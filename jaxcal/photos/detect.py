@@ -855,6 +855,14 @@ def _drop_nested(found, rejected=()):
     return [found[i] for i in sorted(kept)]
 
 
+def _replaces(new, old):
+    """Whether verified outline `new` replaces `old` of the same sphere (`detect_spheres`)."""
+    ratio = new["ellipse"][2] * new["ellipse"][3] / (old["ellipse"][2] * old["ellipse"][3])
+    if ratio > 1.0:
+        return new["bias"] <= max(2.0 * old["bias"], old["bias"] + 0.1)
+    return ratio > 0.85 and new["bias"] < min(0.5 * old["bias"], old["bias"] - 0.05)
+
+
 # --------------------------------------------------------------------------- public API
 def _as_image(image):
     if not isinstance(image, np.ndarray):
@@ -1033,13 +1041,7 @@ def detect_spheres(
             # A slightly smaller one (over 0.85 of the other's area) replaces it if it is much
             # straighter (systematic residual under half and 0.05 px less): the same
             # silhouette, fitted without the foreign edges.
-            def better(old):
-                ratio = fit["ellipse"][2] * fit["ellipse"][3] / (old["ellipse"][2] * old["ellipse"][3])
-                if ratio > 1.0:
-                    return fit["bias"] <= max(2.0 * old["bias"], old["bias"] + 0.1)
-                return ratio > 0.85 and fit["bias"] < min(0.5 * old["bias"], old["bias"] - 0.05)
-
-            if all(better(found[i]) for i in dup):
+            if all(_replaces(fit, found[i]) for i in dup):
                 found = [f for i, f in enumerate(found) if i not in dup] + [fit]
             continue
         found.append(fit)
