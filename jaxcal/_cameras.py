@@ -223,23 +223,27 @@ def _consistent_focal_lengths(single: Calibration, radii, iterations: int = 3) -
     X = jax.vmap(lambda f: jax.vmap(lambda c: centres(f, c))(cameras))(scales)
     X = X.reshape(scales.shape[0], n_cameras, -1, 3)  # (G, C, M, 3)
     seen = jnp.all(jnp.isfinite(X), -1) & jnp.any(X != 0, -1)
-    m = X.shape[2]
-    distance = jnp.linalg.norm(X[:, :, :, None, :] - X[:, :, None, :, :], axis=-1)
-    pair = seen[:, :, :, None] & seen[:, :, None, :] & ~jnp.eye(m, dtype=bool)[None, None]
-    valid = jnp.all(pair, axis=0) & jnp.all(distance > 0, axis=0)  # (C, M, M)
+    # Every pair of centres once (the distances are symmetric): (G, C, P), P = M (M − 1) / 2.
+    first, second = np.triu_indices(X.shape[2], 1)
+    diff = X[:, :, first] - X[:, :, second]
+    # The squares summed by hand: a reduction over an axis of 3 is slow on the CPU.
+    distance = jnp.sqrt(diff[..., 0] ** 2 + diff[..., 1] ** 2 + diff[..., 2] ** 2)
+    pair = seen[:, :, first] & seen[:, :, second]
+    valid = jnp.all(pair, axis=0) & jnp.all(distance > 0, axis=0)  # (C, P)
     log_d = jnp.log(jnp.where(valid[None], distance, 1.0))
+    # Row c: the other cameras.
+    others = np.array([[k for k in range(n_cameras) if k != c] for c in range(n_cameras)])
     index = jnp.full(n_cameras, jnp.argmin(jnp.abs(scales - 1.0)))
     for _ in range(iterations):
-        current = jnp.where(valid, log_d[index, cameras], jnp.nan)  # (C, M, M)
-        chosen = []
-        for c in range(n_cameras):
-            others = np.array([k for k in range(n_cameras) if k != c])
-            reference = jnp.nanmedian(current[others], axis=0)
-            ok = valid[c] & jnp.isfinite(reference)
-            cost = jnp.sum(jnp.where(ok[None], (log_d[:, c] - reference[None]) ** 2, 0.0), (1, 2))
-            enough = jnp.sum(ok) >= 6  # 3 pairs, each counted twice
-            chosen.append(jnp.where(enough, jnp.argmin(cost), index[c]))
-        index = jnp.stack(chosen)
+        current = jnp.where(valid, log_d[index, cameras], jnp.nan)  # (C, P)
+        if n_cameras > 1:
+            reference = _nanmedian_first(jnp.swapaxes(current[others], 0, 1))  # (C, P)
+        else:
+            reference = jnp.full_like(current, jnp.nan)
+        ok = valid & jnp.isfinite(reference)
+        cost = jnp.sum(jnp.where(ok[None], (log_d - reference[None]) ** 2, 0.0), axis=2)
+        enough = jnp.sum(ok, axis=1) >= 3  # pairs
+        index = jnp.where(enough, jnp.argmin(cost, axis=0), index)
     factor = scales[index]
     K = jnp.where(focal[None], single.K * factor[:, None, None], single.K)
     K = jnp.where(jnp.all(jnp.isfinite(K), axis=(1, 2))[:, None, None], K, single.K)
@@ -247,6 +251,33 @@ def _consistent_focal_lengths(single: Calibration, radii, iterations: int = 3) -
         single.conics, K, single.sphere_status, radii
     )
     return eqx.tree_at(lambda c: (c.K, c.centres), single, (K, centres_new))
+
+
+def _nanmedian_first(x: Float[Array, "n ..."]) -> Float[Array, "..."]:
+    """`jnp.nanmedian(x, axis=0)` (the same values) for a short first axis: an odd–even
+    transposition sort by elementwise min / max (NaN last), not `sort`, which is slow on the CPU
+    for many short rows."""
+    n = x.shape[0]
+    count = jnp.sum(~jnp.isnan(x), axis=0)
+    rows = list(jnp.where(jnp.isnan(x), jnp.inf, x))
+    for sweep in range(n):
+        for i in range(sweep % 2, n - 1, 2):
+            lo, hi = jnp.minimum(rows[i], rows[i + 1]), jnp.maximum(rows[i], rows[i + 1])
+            rows[i], rows[i + 1] = lo, hi
+    # nanquantile's linear interpolation at q = 0.5 · (count − 1).
+    q = 0.5 * (count - 1).astype(x.dtype)
+    low, high = jnp.floor(q), jnp.ceil(q)
+    high_weight = q - low
+    low_weight = 1 - high_weight
+
+    def pick(k):
+        out = rows[0]
+        for i in range(1, n):
+            out = jnp.where(k == i, rows[i], out)
+        return out
+
+    median = pick(low) * low_weight + pick(high) * high_weight
+    return jnp.where(count > 0, median, jnp.nan)
 
 
 def _generic_start(points, mask, sphere_status, conics, radii):

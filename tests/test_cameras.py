@@ -8,6 +8,7 @@ add the second stage with distortion (and, on their smaller rigs, a first stage 
 """
 
 import functools
+import warnings
 
 import equinox as eqx
 import jax
@@ -520,3 +521,21 @@ def test_focal_lengths_made_consistent_across_cameras():
     np.testing.assert_allclose(
         np.asarray(fixed.centres)[1][used], np.asarray(rig.centres_camera)[1][used], rtol=0.02
     )
+
+
+def test_nanmedian_first_matches_numpy():
+    """The consistent focal lengths' median of the other cameras (a min / max sorting network)
+    equals `np.nanmedian` for every count of NaN among 1–6 values, ties included."""
+    from jaxcal._cameras import _nanmedian_first
+
+    rng = np.random.default_rng(4)
+    for n in range(1, 7):
+        x = rng.normal(size=(n, 500))
+        x[:, :50] = np.round(x[:, :50])  # ties
+        x[rng.random(x.shape) < 0.3] = np.nan
+        x[:, -1] = np.nan  # all NaN
+        with warnings.catch_warnings():
+            warnings.simplefilter("ignore", RuntimeWarning)
+            want = np.nanmedian(x, axis=0)
+        got = np.asarray(jax.jit(_nanmedian_first)(jnp.asarray(x)))
+        np.testing.assert_array_equal(got, want)

@@ -478,3 +478,99 @@ def test_distortion_free_K_warns(free_runs, dist_rig):
     with pytest.warns(UserWarning, match=r"UNDETERMINED.*fx.*known K"):
         cal = calibrate(dist_rig.points[1], refine=True, distortion=True)
     assert cal.status == Status.UNDETERMINED
+
+
+# --- the ellipse-statistics residual's hand-written derivative --------------------------------
+
+
+def _statistics_image(dtype):
+    """A noisy sphere image (skewed K, cv2 projection) with its geometric fit, the camera, and a
+    centre off the fitted one (non-zero residuals), in `dtype`."""
+    from jaxcal.geometry.ellipse import fit_ellipse_geometric
+
+    rng = np.random.default_rng(11)
+    K = helpers.random_K(rng)
+    centre = np.array([0.9, -0.6, 8.0])
+    points = helpers.project_cv(helpers.contour_circle(centre, 1.0, 120), K)
+    points = points + 0.4 * rng.standard_normal(points.shape)
+    fit = fit_ellipse_geometric(jnp.asarray(points, dtype))
+    q = jnp.asarray(centre * 1.03 + np.array([0.05, -0.04, 0.2]), dtype)
+    return q, jnp.asarray(K, dtype), fit
+
+
+@pytest.mark.parametrize("dtype", [jnp.float64, jnp.float32])
+def test_statistics_jacobian_matches_jacfwd_jacrev_and_differences(dtype):
+    """`statistics_jacobian` (by q and fx, skew, u0, fy, v0) equals `jacfwd` of the residual's
+    formula without the custom derivative, `jacfwd` / `jacrev` through the custom derivative
+    (under `jit` and `vmap`) agree with it, and central finite differences agree to their own
+    truncation error."""
+    from jaxcal.refine.refine import (
+        _K_ENTRIES,
+        _statistics_residuals,
+        statistics_jacobian,
+        statistics_residuals,
+    )
+
+    q, K, fit = _statistics_image(dtype)
+    rows, cols = (np.array(x) for x in zip(*_K_ENTRIES, strict=True))
+    jac_q, jac_k = jax.jit(statistics_jacobian)(q, K, fit)
+    ref_q, ref_K = jax.jacfwd(_statistics_residuals, argnums=(0, 1))(q, K, fit)
+    ref_k = ref_K[:, rows, cols]
+    tol = 1e-10 if dtype == jnp.float64 else 1e-4
+    for got, want in ((jac_q, ref_q), (jac_k, ref_k)):
+        assert got.dtype == dtype
+        np.testing.assert_allclose(got, want, rtol=tol, atol=tol * float(jnp.abs(want).max()))
+    # The residual's unused entries of K have zero derivative (K is upper triangular).
+    assert float(jnp.abs(ref_K[:, 2, :]).max()) == 0.0 and float(jnp.abs(ref_K[:, 1, 0]).max()) == 0
+
+    for transform in (jax.jacfwd, jax.jacrev):
+        got_q, got_K = jax.jit(transform(statistics_residuals, argnums=(0, 1)))(q, K, fit)
+        scale_q, scale_k = float(jnp.abs(ref_q).max()), float(jnp.abs(ref_k).max())
+        np.testing.assert_allclose(got_q, ref_q, rtol=tol, atol=tol * scale_q)
+        np.testing.assert_allclose(got_K[:, rows, cols], ref_k, rtol=tol, atol=tol * scale_k)
+    # vmapped over images: each image's own Jacobian.
+    batch = jax.tree_util.tree_map(lambda x: jnp.stack([x, x]), (q, K, fit))
+    batch = (batch[0].at[1].multiply(1.01), *batch[1:])
+    vq = jax.jit(jax.vmap(jax.jacfwd(statistics_residuals)))(*batch)
+    np.testing.assert_allclose(vq[0], ref_q, rtol=tol, atol=tol * float(jnp.abs(ref_q).max()))
+    want_1 = jax.jacfwd(_statistics_residuals)(batch[0][1], K, fit)
+    np.testing.assert_allclose(vq[1], want_1, rtol=tol, atol=tol * float(jnp.abs(want_1).max()))
+
+    if dtype == jnp.float64:
+        q64, K64 = np.asarray(q), np.asarray(K)
+        f = jax.jit(statistics_residuals)
+        h = 1e-6
+        for i in range(3):
+            dq = np.zeros(3)
+            dq[i] = h * np.linalg.norm(q64)
+            fd = (f(q64 + dq, K64, fit) - f(q64 - dq, K64, fit)) / (2 * dq[i])
+            atol = 1e-6 * float(jnp.abs(jac_q).max())
+            np.testing.assert_allclose(fd, jac_q[:, i], rtol=1e-6, atol=atol)
+        for n, (i, j) in enumerate(_K_ENTRIES):
+            dK = np.zeros((3, 3))
+            dK[i, j] = h * K64[0, 0]
+            fd = (f(q64, K64 + dK, fit) - f(q64, K64 - dK, fit)) / (2 * dK[i, j])
+            atol = 1e-6 * float(jnp.abs(jac_k).max())
+            np.testing.assert_allclose(fd, jac_k[:, n], rtol=1e-6, atol=atol)
+
+
+def test_statistics_residuals_derivative_by_the_fit():
+    """Derivatives by the fit (the points, as implicit differentiation of a solution takes
+    them) go through the formula: the same as without the custom derivative, also when q and K
+    move too."""
+    from jaxcal.geometry.ellipse import fit_ellipse_geometric
+    from jaxcal.refine.refine import _statistics_residuals, statistics_residuals
+
+    q, K, fit = _statistics_image(jnp.float64)
+    rng = np.random.default_rng(2)
+    centre = np.array([0.9, -0.6, 8.0])
+    points = helpers.project_cv(helpers.contour_circle(centre, 1.0, 60), np.asarray(K))
+    points = jnp.asarray(points + 0.4 * rng.standard_normal(points.shape))
+
+    def through(residual):
+        return lambda p: residual(q * (1 + 1e-3 * p[0, 0]), K, fit_ellipse_geometric(p))
+
+    got = jax.jit(jax.jacfwd(through(statistics_residuals)))(points)
+    want = jax.jit(jax.jacfwd(through(_statistics_residuals)))(points)
+    np.testing.assert_allclose(got, want, rtol=1e-10, atol=1e-10 * float(jnp.abs(want).max()))
+    assert float(jnp.abs(want).max()) > 0

@@ -119,7 +119,12 @@ def cubic_real_roots(
     theta = jnp.arccos(cos_arg * (1 - jnp.finfo(cos_arg.dtype).eps)) / 3
     k = jnp.arange(3, dtype=coeffs.dtype)
     trig = m[..., None] * jnp.cos(theta[..., None] - 2 * jnp.pi * k / 3)
-    trig = jnp.sort(trig, axis=-1)
+    # Sorted by a three-element network of min / max (`sort` is slow on the CPU for many short
+    # rows; the values are the same).
+    lo, hi = jnp.minimum(trig[..., 0], trig[..., 1]), jnp.maximum(trig[..., 0], trig[..., 1])
+    lo, top = jnp.minimum(lo, trig[..., 2]), jnp.maximum(lo, trig[..., 2])
+    mid, hi = jnp.minimum(hi, top), jnp.maximum(hi, top)
+    trig = jnp.stack([lo, mid, hi], axis=-1)
 
     # Cardano's form for the single real root, without cancellation.
     s = safe_sqrt(jnp.where(three_real, 1.0, half_disc))

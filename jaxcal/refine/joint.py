@@ -49,11 +49,32 @@ class _ArrowDenseSchur(ArrowCholesky):
 def _dense_spd_solve(a, b):
     """Solve with a symmetric positive semidefinite `a` (Jacobi-scaled Cholesky; rows and
     columns that are exactly zero give zero)."""
+    return _dense_spd_factored_solve(_dense_spd_factor(a), b)
+
+
+def _dense_spd_factor(a):
+    """`(chol, d)` of `_dense_spd_solve`: the Cholesky factor of `a` scaled by `d = √diag(a)`."""
     d = jnp.sqrt(jnp.where(jnp.diag(a) > 0, jnp.diag(a), 1.0))
     scaled = a / (d[:, None] * d[None, :])
     n = a.shape[0]
-    chol = jnp.linalg.cholesky(scaled + 1e-14 * jnp.eye(n, dtype=a.dtype))
+    return jnp.linalg.cholesky(scaled + 1e-14 * jnp.eye(n, dtype=a.dtype)), d
+
+
+def _dense_spd_factored_solve(factor, b):
+    """Solve for one right-hand side `b (n,)` with a factor from `_dense_spd_factor`."""
+    chol, d = factor
     return jsl.cho_solve((chol, True), b / d) / d
+
+
+def _dense_spd_inverse(a):
+    """`a⁻¹` (`_dense_spd_solve` of every unit vector).
+
+    One right-hand side at a time (`lax.map`), not a vmap over them: LAPACK's triangular solve
+    with many right-hand sides runs OpenBLAS's threads, which on a busy machine wait for a core
+    (measured 84 ms against 0.5 ms for a chunk of 4 rigs' 49 × 49 blocks, same values)."""
+    factor = _dense_spd_factor(a)
+    eye = jnp.eye(a.shape[0], dtype=a.dtype)
+    return jax.lax.map(lambda e: _dense_spd_factored_solve(factor, e), eye)
 
 
 class _ImageBlocks(_ArrowDenseSchur):
@@ -302,7 +323,9 @@ def _image_jacobians(y, data: JointData, layout: Layout):
     """Residuals `(C, M, k)` and their derivatives by the image's camera parameters
     `(C, M, k, size + 6)` and by its centre's `(C, M, k, 3)`: the only non-zero blocks of the
     joint Jacobian, from `jacfwd` of one image (size + 9 tangents) vmapped over the images,
-    instead of `jacfwd` of the whole problem (`n_global + 3M` tangents through every image)."""
+    instead of `jacfwd` of the whole problem (`n_global + 3M` tangents through every image).
+    The ellipse statistics' derivative by the centre and K is written by hand
+    (`statistics_jacobian`, 2× faster than forward mode through the formula here)."""
     n_cameras = data.K0.shape[0]
     _, n_global = _camera_slices(n_cameras, layout.size)
     params = _camera_params(y, n_cameras, layout)
@@ -452,7 +475,7 @@ def joint_covariance(y, data: JointData, layout: Layout):
     jac_p = jac_p.at[0, ..., layout.size :].set(0.0)  # camera 0's pose is the world frame
     pins = _pins(jnp.ones_like(y), data, layout)
     schur = _arrow_normal(jac_p, jac_x, pins, layout.size)[-1]
-    cov_g = jax.vmap(lambda e: _dense_spd_solve(schur, e))(jnp.eye(n_global, dtype=y.dtype))
+    cov_g = _dense_spd_inverse(schur)
     n_named = len(layout.estimated)
     free = _free(data, layout)
     out = []

@@ -16,12 +16,14 @@ instead of one per point, as efficient as the full problem (DESIGN). With distor
 residuals are per point.
 """
 
+import functools
 from typing import NamedTuple
 
 import jax
 import jax.numpy as jnp
 import lineax as lx
 import optimistix as optx
+from jax.custom_derivatives import SymbolicZero
 from jaxtyping import Array, Bool, Float
 
 from .._parameters import PARAMETER_NAMES
@@ -189,13 +191,88 @@ def point_residuals(q, geometry: PointGeometry, weight):
     return weight * safe_div(g, safe_sqrt(gx * gx + gy * gy))
 
 
+@jax.custom_jvp
 def statistics_residuals(q, K, fit: EllipseFit):
     """Whitened difference, in pixels, between the predicted and the fitted ellipse of one
-    sphere image: `U (e_pred − e_fit) / scale`, `UᵀU` the fit's information."""
+    sphere image: `U (e_pred − e_fit) / scale`, `UᵀU` the fit's information.
+
+    **Arguments:**
+
+    - `q`: `(3,)` the sphere's centre in the camera frame, radius units.
+    - `K`: `(3, 3)` upper-triangular intrinsics, pixels.
+    - `fit`: the image's `EllipseFit`.
+
+    **Returns:**
+
+    `(5,)` pixels. Its derivative by `q` and `K` is `statistics_jacobian`'s (a `custom_jvp`:
+    one small Jacobian per image, then a product with every tangent, which is what `jacfwd`
+    of the joint problem's images needs); by `fit`, forward mode of the formula.
+    """
+    return _statistics_residuals(q, K, fit)
+
+
+def _statistics_residuals(q, K, fit: EllipseFit):
     k_inv = inverse_intrinsics(K)
     h_inv = fit_frame_inverse(fit)
     conic = h_inv.T @ (k_inv.T @ cone_matrix(q) @ k_inv) @ h_inv
     return fit.sqrt_info @ (ellipse_from_matrix(conic) - fit.ellipse) / fit.scale
+
+
+_K_ENTRIES = ((0, 0), (0, 1), (0, 2), (1, 1), (1, 2))
+"""The entries of K that `statistics_residuals` depends on (fx, skew, u0, fy, v0)."""
+
+
+def statistics_jacobian(
+    q: Float[Array, "3"], K: Float[Array, "3 3"], fit: EllipseFit
+) -> tuple[Float[Array, "5 3"], Float[Array, "5 5"]]:
+    """`∂r/∂q (5, 3)` and `∂r/∂(fx, skew, u0, fy, v0) (5, 5)` of `statistics_residuals`.
+
+    The predicted conic in the fit's frame is `C = Aᵀ Q A`, `A = K⁻¹ H⁻¹` (`H⁻¹` the fit's
+    frame to pixels), `Q = q qᵀ − (qᵀq − 1) I`. Every direction moves it by a symmetric
+    `dC = u vᵀ + v uᵀ + s AᵀA`: for `q_k`, `u = Aᵀ q`, `v = A[k]` (row k), `s = −2 q_k`; for
+    `K_ij`, `dA = −K⁻¹ E_ij A`, so `u = −(Aᵀ Q K⁻¹)[:, i]`, `v = A[j]`, `s = 0`. The ellipse's
+    derivative along each `dC` is forward mode of `ellipse_from_matrix` (cheap), and
+    `∂r = U ∂e / scale`.
+    """
+    k_inv = inverse_intrinsics(K)
+    a = k_inv @ fit_frame_inverse(fit)
+    Q = cone_matrix(q)
+    conic = a.T @ Q @ a
+    b = a.T @ q
+    p = a.T @ Q @ k_inv
+    u = jnp.stack([b, b, b] + [-p[:, i] for i, _ in _K_ENTRIES])  # (8, 3)
+    v = jnp.stack([a[0], a[1], a[2]] + [a[j] for _, j in _K_ENTRIES])
+    s = jnp.concatenate([-2 * q, jnp.zeros(len(_K_ENTRIES), q.dtype)])
+    outer = u[:, :, None] * v[:, None, :]
+    d_conic = outer + jnp.swapaxes(outer, 1, 2) + s[:, None, None] * (a.T @ a)[None]
+    d_ellipse = jax.vmap(lambda d: jax.jvp(ellipse_from_matrix, (conic,), (d,))[1])(d_conic)
+    jac = fit.sqrt_info @ d_ellipse.T / fit.scale  # (5, 8)
+    return jac[:, :3], jac[:, 3:]
+
+
+@functools.partial(statistics_residuals.defjvp, symbolic_zeros=True)
+def _statistics_residuals_jvp(primals, tangents):
+    q, K, fit = primals
+    q_dot, K_dot, fit_dot = tangents
+    out = _statistics_residuals(q, K, fit)
+    out_dot = jnp.zeros_like(out)
+    if not (isinstance(q_dot, SymbolicZero) and isinstance(K_dot, SymbolicZero)):
+        jac_q, jac_k = statistics_jacobian(q, K, fit)
+        if not isinstance(q_dot, SymbolicZero):
+            out_dot = out_dot + jac_q @ q_dot
+        if not isinstance(K_dot, SymbolicZero):
+            rows, cols = zip(*_K_ENTRIES, strict=True)
+            out_dot = out_dot + jac_k @ K_dot[rows, cols]
+    leaves = jax.tree_util.tree_leaves(fit_dot)
+    if not all(isinstance(leaf, SymbolicZero) for leaf in leaves):
+        dots = jax.tree_util.tree_map(
+            lambda x, t: jnp.zeros_like(x) if isinstance(t, SymbolicZero) else t,
+            fit,
+            fit_dot,
+            is_leaf=lambda t: isinstance(t, SymbolicZero),
+        )
+        out_dot = out_dot + jax.jvp(lambda f: _statistics_residuals(q, K, f), (fit,), (dots,))[1]
+    return out, out_dot
 
 
 # --- the refinement ------------------------------------------------------------------------
