@@ -112,10 +112,9 @@ def _add_detection(parser) -> None:
     parser.add_argument(
         "--min-radius",
         type=_positive,
-        default=9.0,
+        default=15.0,
         metavar="PX",
-        help="smallest sphere image to detect, semi-minor axis in pixels (default 9; a "
-        "larger value saves time)",
+        help="smallest sphere image to detect, semi-minor axis in pixels (default 15)",
     )
 
 
