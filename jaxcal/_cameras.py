@@ -39,6 +39,7 @@ from jaxtyping import Array, Bool, Float, Int
 from ._calibrate import Calibration, calibrate_rig
 from ._devices import map_rigs
 from ._inputs import as_points, check_chunk, check_options, raise_for_status
+from ._parameters import POSE_NAMES
 from ._prepare import generic_camera
 from ._quality import POOR_FIT_THRESHOLD, fit_excess, sphere_ssr
 from ._status import Status
@@ -54,10 +55,6 @@ from .refine.refine import (
     point_geometry,
     point_residuals,
 )
-
-POSE_NAMES = ("rx", "ry", "rz", "tx", "ty", "tz")
-"""Pose parameters in `RigCalibration.std` / `cov`: a rotation vector (radians, the left
-increment `R = exp([ω]×) R̂` in the camera's frame) and the translation (world units)."""
 
 PER_POINT_STEPS = 4
 """The per-point joint stage (with distortion) may take this many times `max_steps`. On small

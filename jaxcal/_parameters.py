@@ -9,6 +9,9 @@ import numpy as np
 PARAMETER_NAMES = ("fx", "fy", "skew", "u0", "v0", "k1", "k2")
 """Intrinsics `K = [[fx, skew, u0], [0, fy, v0], [0, 0, 1]]` (pixels) and OpenCV's radial
 distortion `k1, k2` (dimensionless), in the order of every covariance matrix."""
+POSE_NAMES = ("rx", "ry", "rz", "tx", "ty", "tz")
+"""Pose parameters in `RigCalibration.std` / `cov`: a rotation vector (radians, the left
+increment `R = exp([ω]×) R̂` in the camera's frame) and the translation (world units)."""
 
 UNITS = {"fx": "px", "fy": "px", "skew": "px", "u0": "px", "v0": "px", "k1": "", "k2": ""}
 """Unit of each parameter in `PARAMETER_NAMES`."""

@@ -14,6 +14,7 @@ import equinox as eqx
 import jax.numpy as jnp
 import numpy as np
 
+from ._parameters import POSE_NAMES
 from ._status import Status
 from .geometry.pose import quaternion_from_matrix
 
@@ -22,8 +23,6 @@ RIG_JACKKNIFE_GROUPS = 16
 calibration."""
 
 _RETURNED = (int(Status.OK), int(Status.UNDETERMINED), int(Status.POOR_FIT))
-_POSE = ("rx", "ry", "rz", "tx", "ty", "tz")
-"""`jaxcal._cameras.POSE_NAMES`: the rotation increment, then the translation."""
 _INTRINSIC = {"fx": (0, 0), "fy": (1, 1), "skew": (0, 1), "u0": (0, 2), "v0": (1, 2)}
 
 
@@ -92,10 +91,10 @@ def _parameters(cal, reference, names) -> np.ndarray:
             columns.append(K[(slice(None), *_INTRINSIC[name])])
         elif name in ("k1", "k2"):
             columns.append(dist[:, 0 if name == "k1" else 1])
-        elif name in _POSE[:3]:
-            columns.append(omega[:, _POSE.index(name)])
+        elif name in POSE_NAMES[:3]:
+            columns.append(omega[:, POSE_NAMES.index(name)])
         else:
-            axis = _POSE.index(name) - 3
+            axis = POSE_NAMES.index(name) - 3
             columns.append(t[:, axis] - t0[:, axis])
     return np.stack(columns, axis=-1)
 
