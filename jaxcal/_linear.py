@@ -14,6 +14,7 @@ import jax.numpy as jnp
 import numpy as np
 from jaxtyping import Array, Bool, Float, Int
 
+from .geometry import linalg
 from .geometry.algebra import adjugate3, normalize, safe_sqrt
 from .geometry.conic import intersect_line_conic, line_basis
 from .geometry.pencil import vanishing_point
@@ -124,7 +125,7 @@ def vanishing_lines_all(
     incidence[pairs[:, 1], np.arange(len(pairs))] = 1
     weights = jnp.asarray(incidence, conics.dtype) * pair_ok[None, :].astype(conics.dtype)
     scatter = jnp.einsum("mp,pi,pj->mij", weights, vps, vps)
-    evals, evecs = jnp.linalg.eigh(scatter)
+    evals, evecs = linalg.eigh(scatter)
     lines = evecs[..., 0]
     # Two distinct points: the middle eigenvalue must stand clear of the smallest.
     tol = 10 * jnp.finfo(conics.dtype).eps
@@ -219,7 +220,7 @@ def solve_omega(
     # normalising after it would inflate the rows the constraints nearly annihilate.
     reduced = weights[:, None] * (rows @ basis)
     normal = reduced.T @ reduced
-    evals, evecs = jnp.linalg.eigh(normal)
+    evals, evecs = linalg.eigh(normal)
     theta = evecs[:, 0]
     k = basis.shape[1]
     if k > 1:

@@ -49,6 +49,7 @@ from ._linear import (
 )
 from ._prepare import prepare_sphere_images, rig_frame
 from ._status import SPHERE_FAULTS, Status
+from .geometry import linalg
 from .geometry.algebra import adjugate3, normalize
 from .geometry.conic import (
     line_basis,
@@ -155,7 +156,7 @@ def sphere_centre_images(
     lines = jnp.where(pair_ok[:, None], lines, 0.0)
     weights = jnp.asarray(incidence, conics.dtype) * pair_ok[None, :].astype(conics.dtype)
     scatter = jnp.einsum("mp,pi,pj->mij", weights, lines, lines)
-    evals, evecs = jnp.linalg.eigh(scatter)
+    evals, evecs = linalg.eigh(scatter)
     tol = 10 * jnp.finfo(conics.dtype).eps
     ok = valid & (jnp.sum(weights, axis=1) >= 2) & (evals[:, 1] > tol * evals[:, 2])
     return evecs[..., 0], ok
@@ -201,7 +202,7 @@ def _unsvec(w: Float[Array, "6"]) -> Float[Array, "3 3"]:
 def _smallest_eigenvector(normal):
     """The smallest eigenvector of a 6 × 6 normal matrix, and whether it is separated from
     the next (rank 5)."""
-    evals, evecs = jnp.linalg.eigh(normal)
+    evals, evecs = linalg.eigh(normal)
     determined = evals[1] > 10 * jnp.finfo(normal.dtype).eps * evals[-1]
     return evecs[:, 0], determined
 

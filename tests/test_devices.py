@@ -207,15 +207,46 @@ def test_two_devices_repeated_calls_do_not_hang(two_device_env):
     refinement) and 12 of `calibrate_cameras_batch`, first one after another, then four at a
     time from a thread pool, each rig bit-identical to the first call's; then traced inputs.
     In a subprocess with a timeout: a deadlock fails the test instead of hanging it."""
+    _runs_to_the_end(REPEATS, two_device_env, timeout=1800)
+
+
+def _runs_to_the_end(code: str, env: dict, timeout: float):
+    """Run `code` in a subprocess (this directory its argument) and check that it printed
+    "done" last; past `timeout` seconds the test fails (a deadlock) instead of hanging."""
     done = subprocess.run(
-        [sys.executable, "-c", REPEATS, os.path.dirname(__file__)],
-        env=two_device_env,
+        [sys.executable, "-c", code, os.path.dirname(__file__)],
+        env=env,
         capture_output=True,
         text=True,
-        timeout=1800,
+        timeout=timeout,
     )
     assert done.returncode == 0, done.stderr[-3000:]
     assert done.stdout.split()[-1] == "done"
+
+
+LARGE_BATCHES = textwrap.dedent(
+    """
+    import jax
+    jax.config.update("jax_enable_x64", True)
+    import jaxcal
+    from jaxcal.synth import random_rig
+
+    assert len(jax.devices()) == 2, jax.devices()
+    keys = jax.random.split(jax.random.PRNGKey(0), 1024)
+    rigs = jax.jit(jax.vmap(lambda k: random_rig(k, 3, 3, 50, noise_px=0.5)))(keys)
+    for _ in range(20):
+        jax.block_until_ready(jaxcal.calibrate_batch(rigs.points, rigs.mask, chunk=None))
+    print("done")
+    """
+)
+
+
+def test_two_devices_large_lapack_batches_do_not_hang(two_device_env):
+    """Two host devices, one `vmap` of 512 rigs each (`chunk=None`): the linear path's
+    symmetric eigenproblems, 4,608 a device, are more than jaxlib's LAPACK kernels split over
+    the intra-op thread pool; run as one batched call on each device at once, that hung the
+    process on the second call (`geometry.linalg`). 20 calls in a subprocess with a timeout."""
+    _runs_to_the_end(LARGE_BATCHES, two_device_env, timeout=600)
 
 
 def test_devices_argument_and_chunk_none():

@@ -15,6 +15,7 @@ import jax.numpy as jnp
 from jaxtyping import Array, Bool, Float, Int
 
 from .._status import Status
+from . import linalg
 from .algebra import safe_div, safe_norm, safe_sqrt
 
 COLLINEAR_TOLERANCE = 1e-6
@@ -148,7 +149,7 @@ def rigid_fit(
 
     def spread_ok(x):
         # Second principal variance against the first: 3 × 3 eigvalsh (ascending).
-        lam = jnp.linalg.eigvalsh(jnp.einsum("n,ni,nj->ij", w, x, x))
+        lam = linalg.eigvalsh(jnp.einsum("n,ni,nj->ij", w, x, x))
         return lam[1] > tolerance * jnp.maximum(lam[2], jnp.finfo(dtype).tiny)
 
     status = jnp.array(Status.OK)
@@ -158,7 +159,7 @@ def rigid_fit(
     ok = status == Status.OK
     # Singular branch: feed eigh a matrix with a simple top eigenvalue (double-where trick).
     N = jnp.where(ok, _horn_matrix(S), jnp.diag(jnp.array([1.0, 0.0, 0.0, 0.0], dtype)))
-    _, vecs = jnp.linalg.eigh(N)
+    _, vecs = linalg.eigh(N)
     q = vecs[:, -1]
     R = quaternion_matrix(jnp.where(q[0] < 0, -q, q))
     R = jnp.where(ok, R, jnp.eye(3, dtype=dtype))

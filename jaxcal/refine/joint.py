@@ -16,13 +16,13 @@ from typing import NamedTuple
 import equinox as eqx
 import jax
 import jax.numpy as jnp
-import jax.scipy.linalg as jsl
 import lineax as lx
 import numpy as np
 import optimistix as optx
 from jax.custom_derivatives import SymbolicZero
 from jaxtyping import Array, Bool, Float
 
+from ..geometry import linalg
 from ..geometry.algebra import cho_solve, cholesky_unrolled
 from ..geometry.pose import rotation_from_vector
 from .refine import (
@@ -39,8 +39,8 @@ from .solver import ArrowCholesky, LevenbergMarquardt
 
 
 class _ArrowDenseSchur(ArrowCholesky):
-    """`ArrowCholesky` whose Schur complement is factored by LAPACK: the camera block of a rig
-    (tens of parameters) is too large to unroll."""
+    """`ArrowCholesky` whose Schur complement is factored densely (`_dense_spd_solve`): the
+    camera block of a rig (tens of parameters) is too large to unroll."""
 
     def schur_solve(self, schur, rhs):
         return _dense_spd_solve(schur, rhs)
@@ -48,33 +48,37 @@ class _ArrowDenseSchur(ArrowCholesky):
 
 def _dense_spd_solve(a, b):
     """Solve with a symmetric positive semidefinite `a` (Jacobi-scaled Cholesky; rows and
-    columns that are exactly zero give zero)."""
-    return _dense_spd_factored_solve(_dense_spd_factor(a), b)
+    columns that are exactly zero give zero). LAPACK one rig at a time (`geometry.linalg`)."""
+    return _factored_solve(a, _dense_spd_factor(a), b)
 
 
 def _dense_spd_factor(a):
-    """`(chol, d)` of `_dense_spd_solve`: the Cholesky factor of `a` scaled by `d = √diag(a)`."""
+    """`(chol, d)` of `_dense_spd_solve`: the Cholesky factor of `a` scaled by `d = √diag(a)`.
+    Not differentiable (`_factored_solve` differentiates through `a` itself)."""
+    a = jax.lax.stop_gradient(a)
     d = jnp.sqrt(jnp.where(jnp.diag(a) > 0, jnp.diag(a), 1.0))
     scaled = a / (d[:, None] * d[None, :])
     n = a.shape[0]
-    return jnp.linalg.cholesky(scaled + 1e-14 * jnp.eye(n, dtype=a.dtype)), d
+    return linalg.cholesky(scaled + 1e-14 * jnp.eye(n, dtype=a.dtype)), d
 
 
-def _dense_spd_factored_solve(factor, b):
-    """Solve for one right-hand side `b (n,)` with a factor from `_dense_spd_factor`."""
+def _factored_solve(a, factor, b):
+    """`a⁻¹ b` for one right-hand side `b (n,)` with `factor = _dense_spd_factor(a)`;
+    differentiable in `a` and `b` (`lax.custom_linear_solve`: `dx = a⁻¹ (db − da x)`)."""
     chol, d = factor
-    return jsl.cho_solve((chol, True), b / d) / d
+    return jax.lax.custom_linear_solve(
+        lambda x: a @ x, b, lambda _, r: linalg.cho_solve(chol, r / d) / d, symmetric=True
+    )
 
 
 def _dense_spd_inverse(a):
-    """`a⁻¹` (`_dense_spd_solve` of every unit vector).
-
-    One right-hand side at a time (`lax.map`), not a vmap over them: LAPACK's triangular solve
-    with many right-hand sides runs OpenBLAS's threads, which on a busy machine wait for a core
-    (measured 84 ms against 0.5 ms for a chunk of 4 rigs' 49 × 49 blocks, same values)."""
-    factor = _dense_spd_factor(a)
+    """`a⁻¹` (`_dense_spd_solve` of every unit vector, one factorisation)."""
+    chol, d = _dense_spd_factor(a)
     eye = jnp.eye(a.shape[0], dtype=a.dtype)
-    return jax.lax.map(lambda e: _dense_spd_factored_solve(factor, e), eye)
+    return jax.lax.custom_linear_solve(
+        lambda x: a @ x, eye, lambda _, r: linalg.cho_solve(chol, r / d[:, None]) / d[:, None],
+        symmetric=True,
+    )
 
 
 class _ImageBlocks(_ArrowDenseSchur):

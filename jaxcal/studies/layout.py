@@ -19,6 +19,7 @@ import jax
 import jax.numpy as jnp
 from jaxtyping import Array, Float
 
+from ..geometry import linalg
 from ..geometry.conic import sampson_distance
 from ..geometry.sphere import inverse_intrinsics, sphere_conic
 
@@ -84,8 +85,8 @@ def fisher_crlb(
     c = jnp.einsum("mni,mnj->mij", jac_q, jac_q)
     w = jnp.ones(centres.shape[0], K.dtype) if weight is None else jnp.asarray(weight, K.dtype)
     a = jnp.einsum("mni,mnj,m->ij", jac_k, jac_k, w)
-    schur = a - jnp.einsum("mij,mjk,mlk,m->il", b, jnp.linalg.inv(c), b, w)
-    return noise_px**2 * jnp.linalg.inv(schur)
+    schur = a - jnp.einsum("mij,mjk,mlk,m->il", b, linalg.inv(c), b, w)
+    return noise_px**2 * linalg.inv(schur)
 
 
 def relative_error(K: Float[Array, "3 3"], cov: Float[Array, "5 5"]) -> Float[Array, ""]:
