@@ -120,11 +120,14 @@ def calibrate_rig(
     constraints: tuple[str, ...] = (),
     refine: bool = False,
     distortion: bool = False,
+    ssr_ellipse: Float[Array, "V S"] | None = None,
 ) -> Calibration:
     """Calibration of one rig as a pure, jittable, vmappable function. Never raises on data.
 
-    Arguments as for `calibrate`; `mask` is required. Returns a `Calibration` whose `status` is
-    an int array.
+    Arguments as for `calibrate`; `mask` is required. `ssr_ellipse`: where the caller has
+    them, every sphere image's SSR (pixels²) against its own geometric ellipse fit on the
+    valid points (`EllipseFit.ssr_px`), the quality check's reference; None: fitted here.
+    Returns a `Calibration` whose `status` is an int array.
     """
     dtype = points.dtype
     images = prepare_sphere_images(points, mask)
@@ -224,7 +227,8 @@ def calibrate_rig(
     rms, ssr_model = _rms_px(q, pts, use & good[..., None], K, dist, distortion)
     # The quality check: every used sphere image against its own ellipse fit.
     count = jnp.sum(use & good[..., None], axis=-1).astype(dtype)
-    ssr_ellipse = per_image_ellipse_ssr(pts, use & good[..., None])
+    if ssr_ellipse is None:
+        ssr_ellipse = per_image_ellipse_ssr(pts, use & good[..., None])
     # Checked on every result whose values are returned (UNDETERMINED too: a contour that no
     # sphere explains often makes the focal length look undetermined; POOR_FIT names it).
     checked = good & ((rig_status == Status.OK) | (rig_status == Status.UNDETERMINED))

@@ -184,9 +184,25 @@ def _centres_at(conics, K, sphere_status, radii):
     return jnp.where(ok[..., None], centres, 0.0)
 
 
-FOCAL_SCALES = np.exp(np.linspace(np.log(0.4), np.log(2.5), 81))
-"""The factors on each camera's linear focal lengths that `_consistent_focal_lengths` tries
-(2.3 % apart: the joint refinement does the rest)."""
+FOCAL_RANGE = 2.5
+"""`_consistent_focal_lengths` tries factors from `1 / FOCAL_RANGE` to `FOCAL_RANGE` on each
+camera's linear focal lengths."""
+
+FOCAL_GRID = (13, 7, 5, 3)
+"""Factors per level of `_consistent_focal_lengths`' coarse-to-fine search: the first level
+spans the whole range, evenly in log; each next one spans ± the previous level's spacing around
+the factor chosen there (final spacing 1.3 %; the joint refinement does the rest)."""
+
+
+def _focal_offsets() -> list[np.ndarray]:
+    """Per level of `FOCAL_GRID`, the log-offsets it tries around the current factor (an exact
+    0 in the middle, so that a factor kept is bit-identical)."""
+    offsets, half_span = [], np.log(FOCAL_RANGE)
+    for n in FOCAL_GRID:
+        spacing = 2 * half_span / (n - 1)
+        offsets.append(spacing * np.arange(-(n // 2), n // 2 + 1))
+        half_span = spacing
+    return offsets
 
 
 def _consistent_focal_lengths(single: Calibration, radii, iterations: int = 3) -> Calibration:
@@ -198,50 +214,58 @@ def _consistent_focal_lengths(single: Calibration, radii, iterations: int = 3) -
     fits and the world centres inherit: the joint refinement then needs 25–30 steps where the
     median rig needs 7. The distances between the centres of one rig are the same in every
     camera's frame, and the spheres' known radius fixes their scale, so each camera's factor
-    is chosen from `FOCAL_SCALES` to minimise the squared log-differences of its distances to
-    the median of the other cameras' (`iterations` rounds, all cameras from factor 1). A focal
-    length moves a centre along its camera's line of sight only, and the cameras look from
-    different directions, so even a common error of every camera shows in the distances
-    (measured on `random_camera_rig`'s layout: linear fx errors of median 5.9 %, up to 143 %,
-    become 0.6 %, up to 2.6 %; the joint refinement's steps per chunk of 4 rigs 14.1 → 6.9).
-    A camera with fewer than 3 pairs of centres shared with the others keeps its K.
+    is chosen to minimise the squared log-differences of its distances to the median of the
+    other cameras' (`iterations` rounds per level of the search `FOCAL_GRID`, all cameras from
+    factor 1). A focal length moves a centre along its camera's line of sight only, and the
+    cameras look from different directions, so even a common error of every camera shows in
+    the distances (measured on `random_camera_rig`'s layout: linear fx errors of median 5.9 %,
+    up to 143 %, become 0.6 %, up to 2.6 %; the joint refinement's steps per chunk of 4 rigs
+    14.1 → 6.9). A camera with fewer than 3 pairs of centres shared with the others keeps the
+    factor it has (from the start: its K).
     """
     n_cameras = single.K.shape[0]
     dtype = single.K.dtype
-    scales = jnp.asarray(FOCAL_SCALES, dtype)
-
     focal = (np.arange(3)[:, None] < 2) & (np.arange(3)[None, :] < 2)  # fx, skew, fy
-
-    def centres(scale, c):
-        K = jnp.where(focal, single.K[c] * scale, single.K[c])
-        return _centres_at(single.conics[c], K, single.sphere_status[c], radii)
-
     cameras = jnp.arange(n_cameras)
-    X = jax.vmap(lambda f: jax.vmap(lambda c: centres(f, c))(cameras))(scales)
-    X = X.reshape(scales.shape[0], n_cameras, -1, 3)  # (G, C, M, 3)
-    seen = jnp.all(jnp.isfinite(X), -1) & jnp.any(X != 0, -1)
-    # Every pair of centres once (the distances are symmetric): (G, C, P), P = M (M − 1) / 2.
-    first, second = np.triu_indices(X.shape[2], 1)
-    diff = X[:, :, first] - X[:, :, second]
-    # The squares summed by hand: a reduction over an axis of 3 is slow on the CPU.
-    distance = jnp.sqrt(diff[..., 0] ** 2 + diff[..., 1] ** 2 + diff[..., 2] ** 2)
-    pair = seen[:, :, first] & seen[:, :, second]
-    valid = jnp.all(pair, axis=0) & jnp.all(distance > 0, axis=0)  # (C, P)
-    log_d = jnp.log(jnp.where(valid[None], distance, 1.0))
+    # Every pair of centres once (the distances are symmetric): P = M (M − 1) / 2.
+    first, second = np.triu_indices(single.centres.shape[1] * single.centres.shape[2], 1)
     # Row c: the other cameras.
     others = np.array([[k for k in range(n_cameras) if k != c] for c in range(n_cameras)])
-    index = jnp.full(n_cameras, jnp.argmin(jnp.abs(scales - 1.0)))
-    for _ in range(iterations):
-        current = jnp.where(valid, log_d[index, cameras], jnp.nan)  # (C, P)
-        if n_cameras > 1:
-            reference = _nanmedian_first(jnp.swapaxes(current[others], 0, 1))  # (C, P)
-        else:
-            reference = jnp.full_like(current, jnp.nan)
-        ok = valid & jnp.isfinite(reference)
-        cost = jnp.sum(jnp.where(ok[None], (log_d - reference[None]) ** 2, 0.0), axis=2)
-        enough = jnp.sum(ok, axis=1) >= 3  # pairs
-        index = jnp.where(enough, jnp.argmin(cost, axis=0), index)
-    factor = scales[index]
+
+    def log_distances(factors):
+        """`(G, C, P)` log-distances between the centres at `factors (G, C)`, and which pairs
+        every factor of a camera sees (`(C, P)`)."""
+
+        def centres(f, c):
+            K = jnp.where(focal, single.K[c] * f, single.K[c])
+            return _centres_at(single.conics[c], K, single.sphere_status[c], radii)
+
+        X = jax.vmap(lambda f: jax.vmap(centres)(f, cameras))(factors)
+        X = X.reshape(factors.shape + (-1, 3))  # (G, C, M, 3)
+        seen = jnp.all(jnp.isfinite(X), -1) & jnp.any(X != 0, -1)
+        diff = X[:, :, first] - X[:, :, second]
+        # The squares summed by hand: a reduction over an axis of 3 is slow on the CPU.
+        distance = jnp.sqrt(diff[..., 0] ** 2 + diff[..., 1] ** 2 + diff[..., 2] ** 2)
+        pair = seen[:, :, first] & seen[:, :, second]
+        valid = jnp.all(pair, axis=0) & jnp.all(distance > 0, axis=0)
+        return jnp.log(jnp.where(valid[None], distance, 1.0)), valid
+
+    factor = jnp.ones(n_cameras, dtype)
+    for offsets in _focal_offsets():
+        grid = factor[None, :] * jnp.exp(jnp.asarray(offsets, dtype))[:, None]  # (G, C)
+        log_d, valid = log_distances(grid)
+        index = jnp.full(n_cameras, len(offsets) // 2)  # the current factor
+        for _ in range(iterations):
+            current = jnp.where(valid, log_d[index, cameras], jnp.nan)  # (C, P)
+            if n_cameras > 1:
+                reference = _nanmedian_first(jnp.swapaxes(current[others], 0, 1))  # (C, P)
+            else:
+                reference = jnp.full_like(current, jnp.nan)
+            ok = valid & jnp.isfinite(reference)
+            cost = jnp.sum(jnp.where(ok[None], (log_d - reference[None]) ** 2, 0.0), axis=2)
+            enough = jnp.sum(ok, axis=1) >= 3  # pairs
+            index = jnp.where(enough, jnp.argmin(cost, axis=0), index)
+        factor = grid[index, cameras]
     K = jnp.where(focal[None], single.K * factor[:, None, None], single.K)
     K = jnp.where(jnp.all(jnp.isfinite(K), axis=(1, 2))[:, None, None], K, single.K)
     centres_new = jax.vmap(_centres_at, in_axes=(0, 0, 0, None))(
@@ -335,6 +359,12 @@ def _rig_start(
     m = n_views * n_spheres
     fixed = FixedIntrinsics.none(n_cameras, dtype) if fixed is None else fixed
 
+    # Every sphere image's own geometric ellipse fit, once: the single cameras' quality check
+    # and the joint problem's statistics both use it.
+    use = mask & jnp.all(jnp.isfinite(points), -1)
+    flat_use = use.reshape(n_cameras, m, n_points)
+    flat_points = jnp.where(flat_use[..., None], points.reshape(n_cameras, m, n_points, 2), 0.0)
+    fits = jax.vmap(jax.vmap(fit_ellipse_geometric))(flat_points, flat_use)
     one = functools.partial(
         calibrate_rig,
         method=method,
@@ -342,7 +372,8 @@ def _rig_start(
         distortion=single_distortion,
         planes="all",
     )
-    single = jax.vmap(lambda p, k: one(p, k, None, radii))(points, mask)
+    ssr = fits.ssr_px.reshape(n_cameras, n_views, n_spheres)
+    single = jax.vmap(lambda p, k, e: one(p, k, None, radii, ssr_ellipse=e))(points, mask, ssr)
     if refine:
         # The joint refinement's start: the cameras' focal lengths made consistent.
         single = _consistent_focal_lengths(single, radii)
@@ -390,14 +421,12 @@ def _rig_start(
     # Inputs of the joint problem: the points each camera used.
     image_used = jnp.isin(single.sphere_status, jnp.array(_IMAGE_USED))
     image_ok = image_used.reshape(n_cameras, m) & camera_ok[:, None]
-    use = mask & jnp.all(jnp.isfinite(points), -1)
-    weight = (use.reshape(n_cameras, m, n_points) & image_ok[..., None]).astype(dtype)
-    flat_points = jnp.where(weight[..., None] > 0, points.reshape(n_cameras, m, n_points, 2), 0.0)
+    weight = (flat_use & image_ok[..., None]).astype(dtype)
+    flat_points = jnp.where(weight[..., None] > 0, flat_points, 0.0)
     radius = jnp.broadcast_to(radii[None, :], (n_views, n_spheres)).reshape(m)
     depth = jnp.linalg.norm(single.centres, axis=-1).reshape(n_cameras, m)
     scale = jnp.sum(jnp.where(image_ok, depth, 0.0)) / jnp.maximum(jnp.sum(image_ok), 1)
     scale = jnp.where(scale > 0, scale, 1.0)
-    fits = jax.vmap(jax.vmap(fit_ellipse_geometric))(flat_points, weight > 0)
     # An unused image's fit may be NaN; 0 × NaN would spoil the residuals' derivatives.
     fits = jax.tree_util.tree_map(
         lambda x: jnp.where(image_ok.reshape(image_ok.shape + (1,) * (x.ndim - 2)), x, 0), fits

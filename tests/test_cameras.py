@@ -407,7 +407,9 @@ def test_distorted_rigs_recover_focal_length_distortion_and_poses():
         assert 0.5 < np.sqrt(np.mean(z**2)) < 2.0
         assert np.abs(z).max() < 4.0
     assert fx.max() < 0.015
-    assert np.median(fx) < 0.05 * np.median(fx_single)
+    # The start (each camera's linear K made consistent with the others') is about 1 % off
+    # (measured 0.93 %; 10.7 % with the previous single-level search), the joint result 0.10 %.
+    assert np.median(fx) < 0.2 * np.median(fx_single)
     assert np.median(np.abs(dk1)) < 0.05
     assert np.degrees(np.median(joint[0])) <= 0.5
     assert np.median(joint[1]) <= 0.015
@@ -485,12 +487,12 @@ def test_fixed_intrinsics_validation():
 
 def test_focal_lengths_made_consistent_across_cameras():
     """The start's focal scale from the distances between sphere centres, which every camera
-    shares: a camera whose focal lengths are 60 % too long is brought back to within the grid's
-    step, the exact cameras keep factor 1, a camera that sees no centre with the others keeps
-    its K.
+    shares: a camera whose focal lengths are 60 % too long is brought back to within the
+    search's final step, the exact cameras keep factor 1, a camera that sees no centre with the
+    others keeps its K.
     Oracle: the rig's exact truth (noise-free linear calibrations are exact)."""
     from jaxcal._calibrate import calibrate_rig
-    from jaxcal._cameras import FOCAL_SCALES, _centres_at, _consistent_focal_lengths
+    from jaxcal._cameras import _centres_at, _consistent_focal_lengths, _focal_offsets
 
     rig = random_camera_rig(jax.random.PRNGKey(4), 5, 6, 3, 64)
     radii = rig.radii
@@ -510,9 +512,9 @@ def test_focal_lengths_made_consistent_across_cameras():
         (jnp.asarray(K), centres, jnp.asarray(status)),
     )
     fixed = _consistent_focal_lengths(bad, radii)
-    step = FOCAL_SCALES[1] / FOCAL_SCALES[0]
+    final = _focal_offsets()[-1]
     ratio = np.asarray(fixed.K)[:, 0, 0] / np.asarray(rig.K)[:, 0, 0]
-    assert abs(np.log(ratio[1])) <= np.log(step), ratio
+    assert abs(np.log(ratio[1])) <= final[1] - final[0], ratio
     np.testing.assert_array_equal(np.asarray(fixed.K)[[0, 2, 4]], np.asarray(single.K)[[0, 2, 4]])
     np.testing.assert_array_equal(np.asarray(fixed.K)[3], K[3])
     # The principal point is not touched; the centres follow the new K.
