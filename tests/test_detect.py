@@ -326,3 +326,55 @@ def test_low_contrast_limb_gives_no_mixed_outline():
             assert np.hypot(*(fit[:2] - truth[:2])) < 1.0, (fit, truth)
             assert np.all(np.abs(fit[2:4] - truth[2:4]) < 1.0), (fit, truth)
     assert returned >= 3  # the other frames' balls are found
+
+
+def test_ellipse_fit_helpers_against_numpy_and_finite_differences():
+    """The detector's closed-form and hand-written numerics: the Sampson residuals' Jacobian
+    against central differences, the conic-to-ellipse conversion against NumPy's `eigh`, the
+    medians against NumPy's."""
+    from jaxcal.photos import detect as D
+
+    rng = np.random.default_rng(4)
+    e = np.array([310.0, 205.0, 48.0, 31.0, 0.7])
+    pts, _ = D._ellipse_points(e, rng.uniform(0, 2 * np.pi, 300))
+    pts = pts + rng.normal(0, 0.7, pts.shape)
+    sw = np.sqrt(rng.uniform(0.1, 1.0, 300))
+    scale2 = 48.0**2
+    M = D._ellipse_to_conic(e)[:2, :2] * scale2
+    p = np.array([e[0] + 0.4, e[1] - 0.3, M[0, 0] * 1.02, M[0, 1] + 0.01, M[1, 1] * 0.98])
+    _, J = D._sampson_residuals(p, pts, sw, scale2, jacobian=True)
+    for k in range(5):
+        h = 1e-6 * max(abs(p[k]), 1e-2)
+        dp = h * np.eye(5)[k]
+        fd = (D._sampson_residuals(p + dp, pts, sw, scale2)
+              - D._sampson_residuals(p - dp, pts, sw, scale2)) / (2 * h)  # fmt: skip
+        assert np.max(np.abs(fd - J[:, k])) < 1e-6 * np.max(np.abs(J[:, k])), k
+
+    def reference(C):  # the eigh form the closed one replaces
+        A = C[:2, :2]
+        centre = np.linalg.solve(A, -C[:2, 2])
+        w, vec = np.linalg.eigh(A / -(C[2, 2] + C[:2, 2] @ centre))
+        return np.r_[centre, 1 / np.sqrt(w), np.arctan2(vec[1, 0], vec[0, 0])]
+
+    for _ in range(2000):
+        a = rng.uniform(3, 500)
+        e = np.array([*rng.uniform(-50, 3000, 2), a, a * rng.uniform(0.3, 1), rng.uniform(-4, 4)])
+        C = D._ellipse_to_conic(e) * rng.choice([-1.0, 1.0]) * 10 ** rng.uniform(-3, 3)
+        got, want = D._conic_to_ellipse(C), reference(C)
+        assert np.allclose(got[:4], want[:4], rtol=1e-9, atol=1e-9 * a)
+        if e[3] < 0.99 * a:  # the axis direction, modulo π
+            assert abs((got[4] - want[4] + np.pi / 2) % np.pi - np.pi / 2) < 1e-6
+    circle = D._conic_to_ellipse(D._ellipse_to_conic(np.array([10.0, 20.0, 5.0, 5.0, 0.0])))
+    assert np.allclose(circle, [10, 20, 5, 5, 0], atol=1e-12)
+    for C in (np.diag([1.0, -1.0, 1.0]), np.diag([1.0, 1.0, 1.0]), np.full((3, 3), np.nan)):
+        assert D._conic_to_ellipse(C) is None  # a hyperbola, an empty conic, garbage
+
+    for n in (1, 2, 9, 10, 101):
+        x = rng.normal(size=n)
+        assert D._median(x) == np.median(x)
+    v = rng.normal(size=(40, 15))
+    v[rng.random(v.shape) < 0.5] = np.nan
+    v[3] = np.nan
+    with np.errstate(all="ignore"), pytest.warns(RuntimeWarning):
+        want = np.nanmedian(v, axis=1)
+    assert np.array_equal(D._nanmedian_rows(v), want, equal_nan=True)

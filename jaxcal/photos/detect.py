@@ -73,18 +73,34 @@ def _ellipse_points(e, t):
 
 
 def _conic_to_ellipse(C):
-    """`(cx, cy, a, b, θ)` of a conic `(3, 3)`, or None if it is not a real ellipse."""
-    A = C[:2, :2]
-    if not np.all(np.isfinite(C)) or np.linalg.det(A) <= 0:
+    """`(cx, cy, a, b, θ)` of a conic `(3, 3)`, or None if it is not a real ellipse (the
+    2 × 2 eigenproblem in closed form: this runs thousands of times an image)."""
+    if not np.all(np.isfinite(C)):
         return None
-    centre = np.linalg.solve(A, -C[:2, 2])
-    value = -(C[2, 2] + C[:2, 2] @ centre)  # (x − c)ᵀ A (x − c) = value
-    w, vec = np.linalg.eigh(A / value if value != 0 else A)
-    if value == 0 or np.any(w <= 0):
+    p, q, r = float(C[0, 0]), float(C[0, 1]), float(C[1, 1])
+    det = p * r - q * q
+    if det <= 0:
         return None
-    axes = 1 / np.sqrt(w)  # ascending eigenvalues: major axis first
-    th = np.arctan2(vec[1, 0], vec[0, 0])
-    return np.array([centre[0], centre[1], axes[0], axes[1], th])
+    u, v = float(C[0, 2]), float(C[1, 2])
+    cx, cy = (q * v - r * u) / det, (q * u - p * v) / det  # A c = −(u, v)
+    value = -(float(C[2, 2]) + u * cx + v * cy)  # (x − c)ᵀ A (x − c) = value
+    if value == 0:
+        return None
+    p, q, r = p / value, q / value, r / value
+    mean, half = 0.5 * (p + r), np.hypot(0.5 * (p - r), q)
+    lo, hi = mean - half, mean + half  # eigenvalues, ascending: major axis first
+    if lo <= 0:
+        return None
+    # Eigenvector of `lo`: (q, lo − p) or (lo − r, q), whichever is longer (for a circle,
+    # q = 0 and lo = p = r: θ = 0).
+    if abs(p - lo) >= abs(r - lo):
+        vx, vy = q, lo - p
+    else:
+        vx, vy = lo - r, q
+    if vx == 0 and vy == 0:
+        vx = 1.0
+    th = np.arctan2(vy, vx)
+    return np.array([cx, cy, 1 / np.sqrt(lo), 1 / np.sqrt(hi), th])
 
 
 def _ellipse_to_conic(e):
@@ -109,51 +125,75 @@ def _sampson(C, pts):
     return val / (2 * np.sqrt(gx * gx + gy * gy) + 1e-300)
 
 
+def _sampson_residuals(p, pts, sw, scale2, jacobian=False):
+    """Weighted Sampson distances `sw · d` `(N,)` (px) of points `pts` `(N, 2)` to the ellipse
+    `p = (cx, cy, M00, M01, M11)`: `(x − c)ᵀ A (x − c) = 1`, `A = M / scale2`; with
+    `jacobian`, also their derivatives `(N, 5)` in `p`.
+
+    With `u = x − c`, `g = A u` (half the conic's gradient) and `v = uᵀ A u − 1`,
+    `d = v / s`, `s = 2 |g|`, so `∂d = ∂v / s − v ∂s / s²` and `∂s = 2 (gx ∂gx + gy ∂gy) / |g|`;
+    per parameter `(∂v, ∂gx, ∂gy)`: cx `(−2 gx, −a, −b)`, cy `(−2 gy, −b, −c)`, M00
+    `(ux², ux, 0) / scale2`, M01 `(2 ux uy, uy, ux) / scale2`, M11 `(uy², 0, uy) / scale2`
+    (`a, b, c` the entries of `A`)."""
+    ux, uy = pts[:, 0] - p[0], pts[:, 1] - p[1]
+    a, b, c = p[2] / scale2, p[3] / scale2, p[4] / scale2
+    gx, gy = a * ux + b * uy, b * ux + c * uy
+    v = ux * gx + uy * gy - 1
+    norm = np.sqrt(gx * gx + gy * gy)
+    s = 2 * norm + 1e-300
+    r = sw * (v / s)
+    if not jacobian:
+        return r
+    q = sw * v / (s * s) * 2 / (norm + 1e-300)  # multiplies (gx ∂gx + gy ∂gy)
+    t = sw / s  # multiplies ∂v
+    J = np.empty((len(ux), 5))
+    J[:, 0] = t * (-2 * gx) + q * (gx * a + gy * b)
+    J[:, 1] = t * (-2 * gy) + q * (gx * b + gy * c)
+    J[:, 2] = (t * ux * ux - q * gx * ux) / scale2
+    J[:, 3] = (t * 2 * ux * uy - q * (gx * uy + gy * ux)) / scale2
+    J[:, 4] = (t * uy * uy - q * gy * uy) / scale2
+    return r, J
+
+
 def _fit_geometric(pts, e0, weights=None, iters=8):
     """Ellipse `(cx, cy, a, b, θ)` minimising `Σ w d²` (d: Sampson distance), Gauss–Newton with
-    a numerical Jacobian and step halving, from `e0`.
+    step halving, from `e0`.
 
     The parameters are the centre and the quadratic form `(x − c)ᵀ M (x − c) = 1`, `M` scaled
     by the squared radius: unlike `(a, b, θ)` they are not degenerate for a circle, where θ is
-    undetermined and a step in it would be rejected."""
+    undetermined and a step in it would be rejected (`_sampson_residuals`)."""
     w = np.ones(len(pts)) if weights is None else weights
     sw = np.sqrt(w)
     scale2 = max(e0[2], 1.0) ** 2
     M0 = _ellipse_to_conic(e0)[:2, :2] * scale2
-
-    def conic(p):
-        A = np.array([[p[2], p[3]], [p[3], p[4]]]) / scale2
-        c = p[:2]
-        b = -A @ c
-        return np.array([[A[0, 0], A[0, 1], b[0]], [A[1, 0], A[1, 1], b[1]],
-                         [b[0], b[1], c @ A @ c - 1]])  # fmt: skip
-
-    def res(p):
-        return sw * _sampson(conic(p), pts)
-
     p = np.array([e0[0], e0[1], M0[0, 0], M0[0, 1], M0[1, 1]], float)
-    steps = np.array([1e-4 * np.sqrt(scale2)] * 2 + [1e-7] * 3)
-    r = res(p)
+    r, J = _sampson_residuals(p, pts, sw, scale2, jacobian=True)
     for _ in range(iters):
-        # Forward differences (half the residual evaluations of central ones; the steps are
-        # small enough that their O(h) error is far below what Gauss–Newton needs).
-        J = np.stack([(res(p + h * np.eye(5)[k]) - r) / h for k, h in enumerate(steps)], -1)
         JtJ = J.T @ J + 1e-12 * np.eye(5)
         step = np.linalg.solve(JtJ + 1e-9 * np.diag(np.diag(JtJ)), -J.T @ r)
         for _ in range(4):
             p_new = p + step
             pd = p_new[2] > 0 and p_new[2] * p_new[4] > p_new[3] ** 2
-            r_new = res(p_new) if pd else None
+            r_new = _sampson_residuals(p_new, pts, sw, scale2) if pd else None
             if pd and np.all(np.isfinite(r_new)) and r_new @ r_new <= r @ r:
                 break
             step = 0.5 * step
         else:
             break
-        p, r = p_new, r_new
+        p = p_new
         if np.max(np.abs(step[:2])) < 1e-5 and np.max(np.abs(step[2:])) < 1e-8:
             break
-    e = _conic_to_ellipse(conic(p))
+        r, J = _sampson_residuals(p, pts, sw, scale2, jacobian=True)
+    A = np.array([[p[2], p[3]], [p[3], p[4]]]) / scale2
+    b = -A @ p[:2]
+    C = np.array([[A[0, 0], A[0, 1], b[0]], [A[1, 0], A[1, 1], b[1]],
+                  [b[0], b[1], p[:2] @ A @ p[:2] - 1]])  # fmt: skip
+    e = _conic_to_ellipse(C)
     return e if e is not None else np.full(5, np.nan)
+
+
+_MINOR_COLUMNS = np.array([[j for j in range(6) if j != i] for i in range(6)])
+_MINOR_SIGNS = np.array([1.0, -1.0, 1.0, -1.0, 1.0, -1.0])
 
 
 def _conics_through_5(pts):
@@ -163,8 +203,10 @@ def _conics_through_5(pts):
     q = (pts - centre) * scale[:, None, None]
     x, y = q[..., 0], q[..., 1]
     D = np.stack([x * x, x * y, y * y, x, y, np.ones_like(x)], -1)
-    _, _, vt = np.linalg.svd(D)
-    a, b, c, d, e, f = np.moveaxis(vt[:, -1], -1, 0)
+    # The null vector of each 5 × 6 system by cofactors: component i is (−1)^i times the
+    # determinant without column i (the SVD's null vector up to scale, at a third of its cost).
+    minors = np.moveaxis(D[:, :, _MINOR_COLUMNS], 2, 1)  # (T, 6, 5, 5)
+    a, b, c, d, e, f = np.moveaxis(np.linalg.det(minors) * _MINOR_SIGNS, -1, 0)
     C = np.stack([np.stack([a, b / 2, d / 2], -1), np.stack([b / 2, c, e / 2], -1),
                   np.stack([d / 2, e / 2, f], -1)], -2)  # fmt: skip
     # Back to pixels: q = s (p − c), C_pix = Hᵀ C H.
@@ -289,8 +331,6 @@ def _ransac(cands, valid, weight, rng, threshold, n_trials):
     rows = np.nonzero(valid.any(axis=1))[0]
     if len(rows) < 8:
         return None, 0
-    flat = cands[valid]
-    owner = np.nonzero(valid)[0]
     # 5 normals from 5 different sectors of the outline (a well-conditioned sample), then on
     # each a candidate drawn with probability ∝ strength² (the silhouette is usually the
     # strongest edge, so most samples are all-silhouette).
@@ -312,12 +352,8 @@ def _ransac(cands, valid, weight, rng, threshold, n_trials):
     if not np.any(good):
         return None, 0
     C = C[good]
-    d = np.abs(_sampson(C[:, None], flat[None]))  # (T, P)
-    wflat = weight[valid]
-    score = np.zeros((len(C), len(valid)))
-    for k in range(len(C)):
-        near = d[k] < threshold
-        np.maximum.at(score[k], owner[near], wflat[near])
+    d = np.abs(_sampson(C[:, None, None], cands[None]))  # (T, M, P)
+    score = np.where((d < threshold) & valid, weight, 0.0).max(axis=2)  # (T, M)
     best = int(np.argmax(score.sum(axis=1)))
     return C[best], int((score[best] > 0).sum())
 
@@ -327,18 +363,40 @@ def _tukey(r, scale):
     return np.where(np.abs(u) < 1, (1 - u * u) ** 2, 0.0)
 
 
+def _median(x):
+    """`np.median` of a 1-D array of finite values (the same value, a tenth of the overhead on
+    the short arrays of the outline fits; NaN if empty)."""
+    n = len(x)
+    if n == 0:
+        return np.nan
+    k = n // 2
+    if n % 2:
+        return np.partition(x, k)[k]
+    part = np.partition(x, (k - 1, k))
+    return (part[k - 1] + part[k]) / 2
+
+
+def _nanmedian_rows(v):
+    """`np.nanmedian(v, axis=1)` of `v` `(N, W)` (the same values: NaN where a row has none),
+    by sorting the rows (NaN sort last)."""
+    v = np.sort(v, axis=1)
+    k = np.isfinite(v).sum(axis=1)
+    rows = np.arange(len(v))
+    lo, hi = v[rows, np.maximum(k - 1, 0) // 2], v[rows, k // 2 if v.shape[1] else 0]
+    return np.where(k > 0, np.where(k % 2, lo, (lo + hi) / 2), np.nan)
+
+
 def _rolling_median(x, window, nan=False):
     """Median of each point's `window` neighbours along the (closed) outline (ignoring NaN
     if `nan`)."""
     half = window // 2
     padded = np.concatenate([x[-half:], x, x[:half]])
     view = np.lib.stride_tricks.sliding_window_view(padded, window)
+    if not nan and window % 2:
+        return np.partition(view, half, axis=1)[:, half]  # np.median's value, less overhead
     if not nan:
         return np.median(view, axis=1)
-    out = np.full(len(x), np.nan)
-    some = np.isfinite(view).any(axis=1)
-    out[some] = np.nanmedian(view[some], axis=1)
-    return out
+    return _nanmedian_rows(view)
 
 
 def _local_weights(r, scale):
@@ -354,11 +412,11 @@ def _local_weights(r, scale):
         return _tukey(r, scale), 0.0
     dev = np.abs(r - _rolling_median(r, 9))
     scatter = _rolling_median(dev, 15)
-    noise = max(1.4826 * np.median(dev), 0.02)
+    noise = max(1.4826 * _median(dev), 0.02)
     smooth = (dev < 4 * noise + 0.1) & (scatter < 2 * noise + 0.1)
     w = _tukey(r, scale) * smooth
     kept = w > 0
-    noise = 1.4826 * np.median(dev[kept]) if kept.any() else np.inf
+    noise = 1.4826 * _median(dev[kept]) if kept.any() else np.inf
     return w, noise
 
 
@@ -434,7 +492,7 @@ def _refine(grads, e, threshold, params):
             e = e_new
             if it >= 1:
                 r = _sampson(_ellipse_to_conic(e), pts)
-                scale = min(1.0, max(1.4826 * np.median(np.abs(r[w > 0])), 0.1))
+                scale = min(1.0, max(1.4826 * _median(np.abs(r[w > 0])), 0.1))
         if it == 2 and np.sum((w > 0) & (np.abs(r) < params["inlier_px"])) < (
             EARLY_COVERAGE_SHARE * params["min_coverage"] * n
         ):
@@ -511,8 +569,19 @@ def _profile_edges(grads, pts, nrm, half):
     return off, inner
 
 
-def _fit_candidate(grads, circle, threshold, rng, params):
-    """From a proposal circle `(cx, cy, r)` to a verified sphere outline, or None."""
+def _is_found(circle, found):
+    """Whether the circle `(cx, cy, r)` is one of the `found` outlines: its centre within
+    0.2 r of the outline's ellipse centre and r within 10 % of the ellipse's radius √(ab)."""
+    cx, cy, r = circle
+    return any(np.hypot(cx - f["ellipse"][0], cy - f["ellipse"][1]) < 0.2 * r
+               and abs(r - np.sqrt(f["ellipse"][2] * f["ellipse"][3])) < 0.1 * r
+               for f in found)  # fmt: skip
+
+
+def _fit_candidate(grads, circle, threshold, rng, params, settled=()):
+    """From a proposal circle `(cx, cy, r)` to a verified sphere outline, or None (also when
+    RANSAC's ellipse is one of the `settled` outlines, found before and well fitted: the
+    sub-pixel fit would end on it again)."""
     cx, cy, r = circle
     e = np.array([cx, cy, r, r, 0.0])
     # Coarse: all aligned maxima within ±35 % of the radius, RANSAC.
@@ -540,6 +609,8 @@ def _fit_candidate(grads, circle, threshold, rng, params):
         return None
     e = _conic_to_ellipse(C)
     if e is None or not _plausible(e, params, slack=0.8):
+        return None
+    if _is_found((e[0], e[1], np.sqrt(e[2] * e[3])), settled):
         return None
     fit = _verified_outline(grads, e, threshold, params)
     if fit is None or fit.get("rejected") or (
@@ -617,18 +688,20 @@ def _verified_outline(grads, e, threshold, params):
             "bias": bias}
 
 
-def _fit_proposal(grads, circle, threshold, seed, params):
+def _fit_proposal(grads, circle, threshold, seed, params, settled=()):
     """`_fit_candidate` of a proposal circle from its own random streams (seeded by `seed` and
     the circle, rounded to 0.5 px), drawn again up to `RANSAC_RETRIES` times while the
     outline bends away from its ellipse (systematic residual over `RETRY_BIAS_PX`) and its
     semi-minor axis is at least `small_radius`: a RANSAC sample through a foreign edge can
     settle on a mixed outline (2 in 12 streams on a ball half in a cast shadow; 3 of 4, each
     ~1 % too large, on a 27 px ball against bricks after JPEG). The verified fit with the
-    smallest systematic residual wins."""
+    smallest systematic residual wins. `settled`: the outlines found before and well fitted,
+    which a RANSAC ellipse is not refined again into (`_fit_candidate`)."""
     key = [int(seed)] + [int(v) for v in np.round(2.0 * np.asarray(circle)) + 2**20]
     best = None
     for k in range(1 + RANSAC_RETRIES):
-        fit = _fit_candidate(grads, circle, threshold, np.random.default_rng(key + [k]), params)
+        rng = np.random.default_rng(key + [k])
+        fit = _fit_candidate(grads, circle, threshold, rng, params, settled)
         if fit is None or fit.get("rejected"):
             return fit if best is None else best
         if best is None or fit["bias"] < best["bias"]:
@@ -654,7 +727,7 @@ def _profile_correct(grads, e, pts, w, params):
         return None
     window = int(np.clip(0.1 * len(off), 9, 61)) | 1
     corr = _rolling_median(np.where(ok, off, np.nan), window, nan=True)
-    corr = np.where(np.isfinite(corr), corr, np.nanmedian(off[ok]))
+    corr = np.where(np.isfinite(corr), corr, _median(off[ok]))
     pts = pts.copy()
     pts[keep] = pts[keep] + corr[:, None] * nrm[keep]
     for _ in range(2):
@@ -665,7 +738,7 @@ def _profile_correct(grads, e, pts, w, params):
             return None
         e = _fit_geometric(pts, e, w2, iters=4)
     r = _sampson(_ellipse_to_conic(e), pts)
-    w, noise = _local_weights(r, min(1.0, max(1.4826 * np.median(np.abs(r[w2 > 0])), 0.1)))
+    w, noise = _local_weights(r, min(1.0, max(1.4826 * _median(np.abs(r[w2 > 0])), 0.1)))
     w = w * (w2 > 0)
     if not _plausible(e, params):
         return None
@@ -709,10 +782,10 @@ def _ring_texture(grads, e, lo, hi):
         Ak = A[keep]
         c = np.linalg.solve(Ak.T @ Ak, Ak.T @ b[keep])
         res = np.abs(b - A @ c)
-        keep = res < 2.5 * np.median(res)
+        keep = res < 2.5 * _median(res)
     fit = A @ c
     shading = float(np.percentile(fit, 95) - np.percentile(fit, 5))
-    return float(np.percentile(res, 30)), float(np.median(b)), shading, _local_texture(
+    return float(np.percentile(res, 30)), float(_median(b)), shading, _local_texture(
         b_all, x_all, y_all, inside)
 
 
@@ -729,7 +802,7 @@ def _local_texture(b, x, y, inside, sectors=12):
     full = m.sum(axis=1) >= 30
     if not full.any():
         return float("nan")
-    return float(np.median(np.nanmedian(r[full], axis=1)))
+    return float(_median(_nanmedian_rows(r[full])))
 
 
 def _not_a_ball(grads, e, min_shading):
@@ -1057,15 +1130,13 @@ def detect_spheres(
         if any(np.array_equal(circle, c) for c in tried):
             continue  # the same circle from both accumulators
         tried.append(circle)
-        if any(np.hypot(circle[0] - f["ellipse"][0], circle[1] - f["ellipse"][1])
-               < 0.2 * circle[2] and abs(circle[2] - np.sqrt(f["ellipse"][2] * f["ellipse"][3]))
-               < 0.1 * circle[2] and f["bias"] < SETTLED_BIAS_PX
-               and f["coverage"] >= params["min_coverage"] + MARGINAL_COVERAGE
-               for f in found):  # fmt: skip
+        settled = [f for f in found if f["bias"] < SETTLED_BIAS_PX
+                   and f["coverage"] >= params["min_coverage"] + MARGINAL_COVERAGE]  # fmt: skip
+        if _is_found(circle, settled):
             continue  # a proposal of a sphere already found (and well fitted)
         # Each proposal draws from its own stream, so that a sphere's fit does not depend on
         # how many proposals came before it.
-        fit = _fit_proposal(grads, circle, threshold, seed, params)
+        fit = _fit_proposal(grads, circle, threshold, seed, params, settled)
         if fit is None:
             continue
         if fit.get("rejected"):
