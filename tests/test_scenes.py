@@ -245,3 +245,31 @@ def test_detector_on_generated_scenes():
     assert (recall >= REACHED["recall"] and precision >= REACHED["precision"]
             and np.median(err) <= REACHED["centre_median"]
             and np.percentile(err, 95) <= REACHED["centre_p95"]), report  # fmt: skip
+
+
+def test_crowds_try_more_proposals(monkeypatch):
+    """A radius band's Hough circles are tried `proposals` at a time while each round adds
+    spheres: with 5 a round, a crowd of 19 balls is found as with the default 40 a round less
+    two, where one round finds 13."""
+    import jaxcal
+    from jaxcal.photos import detect
+
+    s = scenes.make_scene(487, "crowd")
+    default = scenes.evaluate(s, jaxcal.detect_spheres(s.image))
+    rounds = scenes.evaluate(s, jaxcal.detect_spheres(s.image, proposals=5))
+    monkeypatch.setattr(detect, "CROWD_ROUNDS", 1)
+    one = scenes.evaluate(s, jaxcal.detect_spheres(s.image, proposals=5))
+    assert default["n_true"] == 19 and default["n_found"] >= 18
+    assert rounds["n_found"] >= default["n_found"] - 2 and rounds["n_found"] >= one["n_found"] + 2
+    assert default["n_false"] == rounds["n_false"] == one["n_false"] == 0
+
+
+def test_low_contrast_small_balls_are_proposed():
+    """Balls of 13–16 px with 5–18 grey levels of contrast on a plain wall: the band under
+    15 px searched at full resolution with Canny's threshold at 50 (at 100 their edges are
+    lost: 11 of 18 balls found)."""
+    import jaxcal
+
+    s = scenes.make_scene(393, "small")
+    res = scenes.evaluate(s, jaxcal.detect_spheres(s.image))
+    assert res["n_true"] == 18 and res["n_found"] >= 14 and res["n_false"] == 0, res

@@ -38,6 +38,14 @@ _ALIGN = np.cos(np.deg2rad(25.0))  # an edge's gradient within 25° of the ellip
 # Largest systematic residual (running median, RMS) of an outline under `small_radius`, px:
 # 0.02-0.08 on the generated small balls, 0.08-0.4 on texture and brick corners.
 SMALL_BIAS_PX = 0.15
+# Hough circles are tried `proposals` at a time per radius band and accumulator; while such a
+# round adds at least `CROWD_YIELD` spheres (a crowd), the next round is tried too, up to
+# `CROWD_ROUNDS` rounds.
+CROWD_YIELD = 4
+CROWD_ROUNDS = 5
+# Canny's upper threshold in the Hough search of the bands searched at full resolution (under
+# 15 px): at 100, balls of 13–16 px with under ~40 grey levels of contrast leave no edges.
+HOUGH_CANNY = 50
 # Least fraction of a small proposal's normals in the coarse RANSAC consensus (`_fit_candidate`).
 SMALL_SUPPORT = 0.45
 # The proposals' radius bands are [15, 30), [30, 60), ... px (and [7.5, 15) below): `_proposals`.
@@ -890,13 +898,17 @@ def _plausible(e, params, slack=1.0):
 
 # --------------------------------------------------------------------------- proposals
 def _proposals(gray, params):
-    """Candidate circles `(K, 3)` in full-resolution pixels, best first within each radius band.
+    """Candidate circles in full-resolution pixels: a list of `(K, 3)` arrays `(cx, cy, r)`,
+    one per radius band and accumulator, best voted first, at most `CROWD_ROUNDS ×
+    params["proposals"]` each (`detect_spheres` tries the first `proposals`, and more in
+    crowds).
 
     Radii from `min_radius` to `max_radius` are split into bands of a factor 2 on a fixed grid
     (edges at 15 · 2^k px, so that a smaller `min_radius` adds bands without moving the
     others); each band is searched by both Hough accumulators of `cv2.HoughCircles` on the
     image downscaled so that the band's radii are 10–20 pixels there (cheap, and smooth enough
-    to ignore fine texture), bands under 15 px at full resolution.
+    to ignore fine texture), bands under 15 px at full resolution (with Canny's upper threshold
+    at `HOUGH_CANNY` instead of 100: a small ball's edge is spread over fewer pixels).
     """
     h, w = gray.shape
     out = []
@@ -913,7 +925,7 @@ def _proposals(gray, params):
         small = cv2.GaussianBlur(small, (0, 0), 1.0)
         small8 = cv2.normalize(small, None, 0, 255, cv2.NORM_MINMAX).astype(np.uint8)
         rmin, rmax = max(3, int(np.floor(r_lo / f * 0.9))), int(np.ceil(r_hi / f * 1.1))
-        methods = [(cv2.HOUGH_GRADIENT, 100, 12)]
+        methods = [(cv2.HOUGH_GRADIENT, HOUGH_CANNY if f == 1 else 100, 12)]
         if sw * sh <= 700 * 560:  # the ALT accumulator is slow on large images
             methods.append((cv2.HOUGH_GRADIENT_ALT, 150, 0.5))
         for method, p1, p2 in methods:
@@ -921,7 +933,7 @@ def _proposals(gray, params):
                                      minRadius=rmin, maxRadius=rmax)  # fmt: skip
             if found is None:
                 continue
-            c = found[0][: params["proposals"]].astype(float)
+            c = found[0][: params["proposals"] * CROWD_ROUNDS].astype(float)
             # Pixel-centre convention of the downscaled image: x_full = (x_small + 0.5) f − 0.5.
             c[:, :2] = (c[:, :2] + 0.5) * f - 0.5
             c[:, 2] *= f
@@ -929,7 +941,7 @@ def _proposals(gray, params):
         if r_hi >= params["max_radius"]:
             break
         r_lo = r_hi
-    return np.concatenate(out) if out else np.zeros((0, 3))
+    return out
 
 
 def _drop_nested(found, rejected=()):
@@ -1069,8 +1081,9 @@ def detect_spheres(
       normal that is at least this fraction of the strongest one (a Fresnel rim or a print
       ring gives a second, inner maximum); 0 takes the strongest. Default 0.4.
     - `proposals`: Hough circles tried per radius band and accumulator (best voted first),
-      default 40. Raise it for crowds of many similar balls on a busy background; each
-      proposal that is not a sphere costs a few milliseconds.
+      default 40; while a round of them adds at least 4 spheres (a crowd), the next as many
+      are tried too, up to 5 rounds. Raise it for crowds of many similar balls on a busy
+      background; each proposal that is not a sphere costs about 12 ms.
     - `min_shading`: a flat painted disc is rejected if the smooth brightness model inside
       its outline spans less than this fraction of its median brightness (balls: ≥ 0.15 on
       the generated and rendered scenes tried, flat discs ≤ 0.02). Default 0.05; 0 turns the
@@ -1124,24 +1137,26 @@ def detect_spheres(
         threshold = max(1.0, 6.0 * noise * grads.gain * np.sqrt(1 if img.ndim == 2 else 3))
     else:
         threshold = float(min_contrast)
-    found, rejected = [], []
-    tried = []
-    for circle in _proposals(gray, params):
+    found, rejected, tried = [], [], []
+
+    def consider(circle):
+        """Fit proposal `circle` unless it is a known one; whether it added a sphere."""
+        nonlocal found
         if any(np.array_equal(circle, c) for c in tried):
-            continue  # the same circle from both accumulators
+            return False  # the same circle from both accumulators
         tried.append(circle)
         settled = [f for f in found if f["bias"] < SETTLED_BIAS_PX
                    and f["coverage"] >= params["min_coverage"] + MARGINAL_COVERAGE]  # fmt: skip
         if _is_found(circle, settled):
-            continue  # a proposal of a sphere already found (and well fitted)
+            return False  # a proposal of a sphere already found (and well fitted)
         # Each proposal draws from its own stream, so that a sphere's fit does not depend on
         # how many proposals came before it.
         fit = _fit_proposal(grads, circle, threshold, seed, params, settled)
         if fit is None:
-            continue
+            return False
         if fit.get("rejected"):
             rejected.append(fit)
-            continue
+            return False
         dup = [i for i, f in enumerate(found)
                if np.hypot(*(fit["ellipse"][:2] - f["ellipse"][:2]))
                < 0.5 * min(fit["ellipse"][3], f["ellipse"][3])]  # fmt: skip
@@ -1158,8 +1173,16 @@ def detect_spheres(
             # silhouette, fitted without the foreign edges.
             if all(_replaces(fit, found[i]) for i in dup):
                 found = [f for i, f in enumerate(found) if i not in dup] + [fit]
-            continue
+            return False
         found.append(fit)
+        return True
+
+    per_round = params["proposals"]
+    for circles in _proposals(gray, params):
+        for start in range(0, len(circles), per_round):
+            added = sum(consider(c) for c in circles[start : start + per_round])
+            if added < CROWD_YIELD:
+                break  # not a crowd: the band's weaker circles are not tried
     found = _drop_nested(found, rejected)
     if max_spheres is not None:
         # The best supported: the most silhouette (edge points, i.e. arc length in pixels).
