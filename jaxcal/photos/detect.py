@@ -390,7 +390,7 @@ def _nanmedian_rows(v):
     v = np.sort(v, axis=1)
     k = np.isfinite(v).sum(axis=1)
     rows = np.arange(len(v))
-    lo, hi = v[rows, np.maximum(k - 1, 0) // 2], v[rows, k // 2 if v.shape[1] else 0]
+    lo, hi = v[rows, np.maximum(k - 1, 0) // 2], v[rows, np.minimum(k // 2, v.shape[1] - 1)]
     return np.where(k > 0, np.where(k % 2, lo, (lo + hi) / 2), np.nan)
 
 
