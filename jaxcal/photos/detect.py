@@ -395,16 +395,14 @@ def _nanmedian_rows(v):
 
 
 def _rolling_median(x, window, nan=False):
-    """Median of each point's `window` neighbours along the (closed) outline (ignoring NaN
-    if `nan`)."""
+    """Median of each point's `window` (odd) neighbours along the (closed) outline (ignoring
+    NaN if `nan`)."""
     half = window // 2
     padded = np.concatenate([x[-half:], x, x[:half]])
     view = np.lib.stride_tricks.sliding_window_view(padded, window)
-    if not nan and window % 2:
-        return np.partition(view, half, axis=1)[:, half]  # np.median's value, less overhead
-    if not nan:
-        return np.median(view, axis=1)
-    return _nanmedian_rows(view)
+    if nan:
+        return _nanmedian_rows(view)
+    return np.partition(view, half, axis=1)[:, half]  # np.median's value, less overhead
 
 
 def _local_weights(r, scale):
