@@ -15,7 +15,7 @@ import numpy as np
 from jaxtyping import Array, Bool, Float, Int
 
 from .geometry import linalg
-from .geometry.algebra import adjugate3, normalize, safe_sqrt
+from .geometry.algebra import adjugate3, normalize, safe_sqrt, symmetric_eigh3
 from .geometry.conic import intersect_line_conic, line_basis
 from .geometry.pencil import vanishing_point
 
@@ -104,6 +104,23 @@ def pair_indices(n: int) -> np.ndarray:
     return np.array(list(itertools.combinations(range(n), 2)), dtype=np.int32).reshape(-1, 2)
 
 
+def pairs_of_items(n: int) -> np.ndarray:
+    """`(n, n − 1)` indices into `pair_indices(n)` of the pairs that hold each item."""
+    pairs = pair_indices(n)
+    return np.array([np.flatnonzero(np.any(pairs == i, axis=1)) for i in range(n)], np.int32)
+
+
+def pair_scatter(
+    vectors: Float[Array, "P 3"], pair_ok: Bool[Array, " P"], n: int
+) -> tuple[Float[Array, "n 3 3"], Int[Array, " n"]]:
+    """For each of `n` items, `Σ v vᵀ` over the valid pairs of `pair_indices(n)` that hold it
+    (`vectors` one per pair), and how many there are."""
+    held = pairs_of_items(n)
+    v = jnp.where(pair_ok[:, None], vectors, 0.0)
+    outer = v[:, :, None] * v[:, None, :]
+    return jnp.sum(outer[held], axis=1), jnp.sum(pair_ok[held], axis=1)
+
+
 def vanishing_lines_all(
     conics: Float[Array, "M 3 3"], valid: Bool[Array, " M"]
 ) -> tuple[Float[Array, "M 3"], Bool[Array, " M"]]:
@@ -120,16 +137,12 @@ def vanishing_lines_all(
     pairs = pair_indices(m)
     vps, pair_ok = jax.vmap(_vanishing_point_in_frame)(conics[pairs[:, 0]], conics[pairs[:, 1]])
     pair_ok = pair_ok & valid[pairs[:, 0]] & valid[pairs[:, 1]]
-    incidence = np.zeros((m, len(pairs)))
-    incidence[pairs[:, 0], np.arange(len(pairs))] = 1
-    incidence[pairs[:, 1], np.arange(len(pairs))] = 1
-    weights = jnp.asarray(incidence, conics.dtype) * pair_ok[None, :].astype(conics.dtype)
-    scatter = jnp.einsum("mp,pi,pj->mij", weights, vps, vps)
-    evals, evecs = linalg.eigh(scatter)
+    scatter, count = pair_scatter(vps, pair_ok, m)
+    evals, evecs = symmetric_eigh3(scatter)
     lines = evecs[..., 0]
     # Two distinct points: the middle eigenvalue must stand clear of the smallest.
     tol = 10 * jnp.finfo(conics.dtype).eps
-    ok = valid & (jnp.sum(weights, axis=1) >= 2) & (evals[:, 1] > tol * evals[:, 2])
+    ok = valid & (count >= 2) & (evals[:, 1] > tol * evals[:, 2])
     return lines, ok
 
 

@@ -46,11 +46,12 @@ from ._linear import (
     omega_from_vector,
     omega_row,
     pair_indices,
+    pair_scatter,
 )
 from ._prepare import prepare_sphere_images, rig_frame
 from ._status import SPHERE_FAULTS, Status
 from .geometry import linalg
-from .geometry.algebra import adjugate3, normalize
+from .geometry.algebra import adjugate3, normalize, symmetric_eigh3
 from .geometry.conic import (
     line_basis,
     normalize_conic,
@@ -150,15 +151,10 @@ def sphere_centre_images(
     pairs = pair_indices(m)
     _, lines, pair_ok = jax.vmap(common_pole_polar)(conics[pairs[:, 0]], conics[pairs[:, 1]])
     pair_ok = pair_ok & valid[pairs[:, 0]] & valid[pairs[:, 1]]
-    incidence = np.zeros((m, len(pairs)))
-    incidence[pairs[:, 0], np.arange(len(pairs))] = 1
-    incidence[pairs[:, 1], np.arange(len(pairs))] = 1
-    lines = jnp.where(pair_ok[:, None], lines, 0.0)
-    weights = jnp.asarray(incidence, conics.dtype) * pair_ok[None, :].astype(conics.dtype)
-    scatter = jnp.einsum("mp,pi,pj->mij", weights, lines, lines)
-    evals, evecs = linalg.eigh(scatter)
+    scatter, count = pair_scatter(lines, pair_ok, m)
+    evals, evecs = symmetric_eigh3(scatter)
     tol = 10 * jnp.finfo(conics.dtype).eps
-    ok = valid & (jnp.sum(weights, axis=1) >= 2) & (evals[:, 1] > tol * evals[:, 2])
+    ok = valid & (count >= 2) & (evals[:, 1] > tol * evals[:, 2])
     return evecs[..., 0], ok
 
 

@@ -1,11 +1,19 @@
-"""Closed-form cubic roots and 3 × 3 helpers, against NumPy and finite differences."""
+"""Closed-form cubic roots, 3 × 3 helpers and the symmetric 3 × 3 eigensolver, against NumPy
+and finite differences."""
 
 import jax
 import jax.numpy as jnp
 import numpy as np
 import pytest
 
-from jaxcal.geometry.algebra import adjugate3, cubic_real_roots, det3, null_vector3, pencil_cubic
+from jaxcal.geometry.algebra import (
+    adjugate3,
+    cubic_real_roots,
+    det3,
+    null_vector3,
+    pencil_cubic,
+    symmetric_eigh3,
+)
 
 DTYPES = [np.float32, np.float64]
 EPS = {np.float32: float(np.finfo(np.float32).eps), np.float64: float(np.finfo(np.float64).eps)}
@@ -394,3 +402,75 @@ def test_null_vector3_near_rank2_is_smallest_singular_vector():
         got = np.asarray(_null(jnp.asarray(m)))
         err = 1 - np.abs(np.sum(got * null, -1))  # 1 − cos(angle) ≈ angle² / 2
         assert np.all(err < (20 * s3) ** 2 + 1e-15), (s3, err.max())
+
+
+_eigh3 = jax.jit(jax.vmap(symmetric_eigh3))
+
+
+def _spectra(rng, n, extreme):
+    """Symmetric matrices `Q diag(d) Qᵀ` with generic, repeated, close, zero and mixed-sign
+    spectra, at scales from `10^-extreme` to `10^extreme`, and the eigenvalues."""
+    kinds = [
+        lambda: rng.normal(size=3),
+        lambda: np.array([1.0, 1.0, 3.0]),  # a repeated pair above the smallest
+        lambda: np.array([0.0, 1.0, 1.0]),  # a repeated pair below the largest
+        lambda: np.array([2.0, 2.0, 2.0]),  # a multiple of the identity
+        lambda: np.array([0.0, 0.0, 5.0]),  # rank 1 (one vanishing point, twice)
+        lambda: np.array([0.0, 1e-9, 1.0]),  # a close pair at zero
+        lambda: np.array([1.0, 1.0 + 1e-8, 1.0 + 2e-8]),  # a close triple
+        lambda: np.array([-3.0, -3.0, 1.0]),
+    ]
+    d = np.stack([kinds[i % len(kinds)]() for i in range(n)])
+    d *= 10.0 ** rng.choice([-extreme, -3, 0, 3, extreme], n)[:, None]
+    q, _ = np.linalg.qr(rng.normal(size=(n, 3, 3)))
+    return q @ (d[:, :, None] * np.swapaxes(q, -1, -2)), np.sort(d, axis=-1)
+
+
+@pytest.mark.parametrize("dtype", DTYPES)
+def test_symmetric_eigh3_against_numpy(dtype):
+    """Eigenvalues to rounding relative to the largest (LAPACK's accuracy; the trigonometric
+    formula alone is off by √eps for a close pair), orthonormal vectors with `A v = λ v`."""
+    rng = np.random.default_rng(11)
+    a, _ = _spectra(rng, 400, 200 if dtype == np.float64 else 15)
+    a = np.concatenate([a, np.zeros((1, 3, 3)), np.diag([3.0, 1.0, 2.0])[None]]).astype(dtype)
+    w, v = (np.asarray(x, np.float64) for x in _eigh3(jnp.asarray(a)))
+    a64 = a.astype(np.float64)
+    size = np.max(np.abs(a64), axis=(-1, -2))
+    size = np.where(size > 0, size, 1.0)
+    want = np.linalg.eigvalsh(a64)
+    tol = 30 * EPS[dtype]
+    np.testing.assert_array_less(np.abs(w - want) / size[:, None], tol)
+    assert np.all(np.diff(w, axis=-1) >= 0)
+    residual = np.abs(a64 @ v - v * w[:, None, :]) / size[:, None, None]
+    np.testing.assert_array_less(residual, tol)
+    np.testing.assert_allclose(np.swapaxes(v, -1, -2) @ v, np.broadcast_to(np.eye(3), v.shape),
+                               atol=tol)  # fmt: skip
+
+
+def test_symmetric_eigh3_derivative():
+    """The derivative of eigenvalues and of a simple eigenvalue's vector, against central
+    differences and `jnp.linalg.eigh`'s; finite for the simple vector next to a repeated pair."""
+    rng = np.random.default_rng(12)
+    x = rng.normal(size=(3, 3))
+    a = jnp.asarray(x + x.T)
+
+    def smallest(fn):
+        def out(a):
+            w, v = fn(a)
+            return jnp.concatenate([w, v[:, 0] * jnp.sign(v[0, 0])])
+
+        return out
+
+    ours = jax.jacfwd(smallest(symmetric_eigh3))(a)
+    np.testing.assert_allclose(ours, jax.jacfwd(smallest(jnp.linalg.eigh))(a), atol=1e-12)
+    np.testing.assert_allclose(jax.jacrev(smallest(symmetric_eigh3))(a), ours, atol=1e-12)
+    h = 1e-6
+    for i, j in [(0, 0), (0, 1), (2, 1)]:
+        e = np.zeros((3, 3))
+        e[i, j] = e[j, i] = 1.0  # a symmetric perturbation
+        fd = (smallest(symmetric_eigh3)(a + h * e) - smallest(symmetric_eigh3)(a - h * e)) / (2 * h)
+        np.testing.assert_allclose(np.tensordot(ours, e, 2), fd, atol=1e-7)
+    q, _ = np.linalg.qr(rng.normal(size=(3, 3)))
+    pair = jnp.asarray(q @ np.diag([0.5, 2.0, 2.0]) @ q.T)
+    jac = jax.jacfwd(lambda a: symmetric_eigh3(a)[1][:, 0])(pair)
+    assert np.all(np.isfinite(jac))

@@ -194,6 +194,120 @@ def cholesky_solve_unrolled(a: Float[Array, "n n"], b: Float[Array, " n"]) -> Fl
     return cho_solve(cholesky_unrolled(a), b)
 
 
+def normal_equations(
+    jac: Float[Array, "N n"], r: Float[Array, " N"], weight: Float[Array, " N"]
+) -> tuple[Float[Array, "n n"], Float[Array, " n"]]:
+    """`(JᵀJ, Jᵀr)` of the rows of a tall Jacobian with few columns scaled by `weight` (`r`
+    already weighted), as sums of elementwise products (the `n (n + 1) / 2` distinct entries):
+    under `vmap` XLA's CPU backend runs the same matrix products two to three times slower.
+    The columns are weighted one by one, so that a Jacobian built by `stack` is not formed."""
+    n = jac.shape[-1]
+    cols = [jac[:, i] * weight for i in range(n)]
+    entries = {(i, j): jnp.sum(cols[i] * cols[j]) for i in range(n) for j in range(i, n)}
+    jtj = jnp.stack(
+        [jnp.stack([entries[min(i, j), max(i, j)] for j in range(n)]) for i in range(n)]
+    )
+    return jtj, jnp.stack([jnp.sum(c * r) for c in cols])
+
+
 def solve3(a: Float[Array, "3 3"], b: Float[Array, " 3"]) -> Float[Array, " 3"]:
     """Solve a 3 × 3 system by the adjugate (zero where singular)."""
     return safe_div(adjugate3(a) @ b, det3(a))
+
+
+def _unit_or(v: Float[Array, "*batch 3"], n2: Float[Array, " *batch"], fallback: Array):
+    """`v / |v|` given `n2 = |v|²`, and `fallback` where `v` is zero."""
+    positive = n2 > 0
+    unit = v / safe_sqrt(jnp.where(positive, n2, 1.0))[..., None]
+    return jnp.where(positive[..., None], unit, jnp.broadcast_to(fallback, v.shape))
+
+
+def _sorted_pair(w_a, v_a, w_b, v_b):
+    swap = w_b < w_a
+    w_lo, w_hi = jnp.where(swap, w_b, w_a), jnp.where(swap, w_a, w_b)
+    v_lo = jnp.where(swap[..., None], v_b, v_a)
+    v_hi = jnp.where(swap[..., None], v_a, v_b)
+    return w_lo, v_lo, w_hi, v_hi
+
+
+def _symmetric_eigh3(a: Float[Array, "*batch 3 3"]):
+    dtype = a.dtype
+    a = 0.5 * (a + jnp.swapaxes(a, -1, -2))
+    size = jnp.max(jnp.abs(a), axis=(-1, -2))
+    size = jnp.where(size > 0, size, 1.0)
+    b = a / size[..., None, None]
+    axes = jnp.eye(3, dtype=dtype)
+    eye = jnp.broadcast_to(axes, a.shape)
+    # Rough eigenvalues (the trigonometric form on the shifted, scaled matrix): enough to find
+    # the eigenvalue farthest from the other two, whose eigenvector is well conditioned.
+    q = jnp.trace(b, axis1=-2, axis2=-1) / 3
+    c = b - q[..., None, None] * eye
+    p = safe_sqrt(jnp.sum(c * c, axis=(-1, -2)) / 6)
+    p_safe = jnp.where(p > 0, p, 1.0)
+    r = jnp.clip(det3(c / p_safe[..., None, None]) / 2, -1.0, 1.0)
+    phi = jnp.arccos(r) / 3
+    top = r >= 0  # the largest eigenvalue is the isolated one (else the smallest)
+    iso = q + 2 * p * jnp.where(top, jnp.cos(phi), jnp.cos(phi + 2 * jnp.pi / 3))
+    # Its eigenvector: the largest cross product of two rows of b − λ I (rank 2).
+    m = b - iso[..., None, None] * eye
+    r0, r1, r2 = m[..., 0, :], m[..., 1, :], m[..., 2, :]
+    cands = jnp.stack([jnp.cross(r1, r2), jnp.cross(r2, r0), jnp.cross(r0, r1)], axis=-2)
+    norms2 = jnp.sum(cands**2, axis=-1)
+    best = jnp.argmax(norms2, axis=-1)
+    v_iso = jnp.take_along_axis(cands, best[..., None, None], axis=-2)[..., 0, :]
+    n2 = jnp.take_along_axis(norms2, best[..., None], axis=-1)[..., 0]
+    v_iso = _unit_or(v_iso, n2, axes[0])
+    # An orthonormal basis (u, w) of its complement, where b is the 2 × 2 symmetric matrix
+    # `mm`; a rotation by θ diagonalises it (accurate for a close or repeated pair).
+    axis = jnp.argmin(jnp.abs(v_iso), axis=-1)
+    u = jnp.cross(v_iso, axes[axis])
+    u = _unit_or(u, jnp.sum(u * u, axis=-1), axes[1])
+    w = jnp.cross(v_iso, u)
+    bu, bw = jnp.einsum("...ij,...j->...i", b, u), jnp.einsum("...ij,...j->...i", b, w)
+    m00, m01, m11 = jnp.sum(u * bu, -1), jnp.sum(u * bw, -1), jnp.sum(w * bw, -1)
+    mean, half = (m00 + m11) / 2, jnp.hypot((m00 - m11) / 2, m01)
+    theta = jnp.arctan2(2 * m01, m00 - m11) / 2
+    cos, sin = jnp.cos(theta)[..., None], jnp.sin(theta)[..., None]
+    v_hi, v_lo = cos * u + sin * w, cos * w - sin * u
+    w_hi, w_lo = mean + half, mean - half
+    w_iso = jnp.sum(v_iso * jnp.einsum("...ij,...j->...i", b, v_iso), -1)  # Rayleigh quotient
+    # Ascending (a network of three compare-exchanges, which also settles rounding ties).
+    top_v = top[..., None]
+    w0, v0 = jnp.where(top, w_lo, w_iso), jnp.where(top_v, v_lo, v_iso)
+    w1, v1 = jnp.where(top, w_hi, w_lo), jnp.where(top_v, v_hi, v_lo)
+    w2, v2 = jnp.where(top, w_iso, w_hi), jnp.where(top_v, v_iso, v_hi)
+    w0, v0, w1, v1 = _sorted_pair(w0, v0, w1, v1)
+    w1, v1, w2, v2 = _sorted_pair(w1, v1, w2, v2)
+    w0, v0, w1, v1 = _sorted_pair(w0, v0, w1, v1)
+    values = jnp.stack([w0, w1, w2], axis=-1) * size[..., None]
+    return values, jnp.stack([v0, v1, v2], axis=-1)
+
+
+@jax.custom_jvp
+def symmetric_eigh3(
+    a: Float[Array, "*batch 3 3"],
+) -> tuple[Float[Array, "*batch 3"], Float[Array, "*batch 3 3"]]:
+    """Eigenvalues (ascending) and unit eigenvectors (columns) of symmetric 3 × 3 matrices, as
+    `jnp.linalg.eigh` (the input symmetrised; eigenvectors up to sign), in closed form.
+
+    The eigenvalue farthest from the other two is found by the trigonometric formula, its
+    eigenvector as the largest cross product of two rows of `a − λ I`, and the other two by a
+    plane rotation in its orthogonal complement; every eigenvalue is then a Rayleigh quotient,
+    accurate to rounding relative to the largest, as LAPACK's (a repeated or close pair
+    included, where the trigonometric formula alone loses half the digits). Elementwise
+    arithmetic only: on XLA's CPU backend under `vmap` an order of magnitude faster than a
+    LAPACK call per matrix. The derivative is `eigh`'s (infinite for the vectors of a repeated
+    eigenvalue); a zero matrix gives the identity's vectors.
+    """
+    return _symmetric_eigh3(a)
+
+
+@symmetric_eigh3.defjvp
+def _symmetric_eigh3_jvp(primals, tangents):
+    (a,), (a_dot,) = primals, tangents
+    w, v = symmetric_eigh3(a)
+    a_dot = 0.5 * (a_dot + jnp.swapaxes(a_dot, -1, -2))
+    projected = jnp.swapaxes(v, -1, -2) @ a_dot @ v
+    eye = jnp.broadcast_to(jnp.eye(3, dtype=a.dtype), a.shape)
+    gaps = 1.0 / (eye + w[..., None, :] - w[..., :, None]) - eye  # 1 / (w_j − w_i), 0 diagonal
+    return (w, v), (jnp.diagonal(projected, axis1=-2, axis2=-1), v @ (gaps * projected))

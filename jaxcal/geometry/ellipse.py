@@ -17,16 +17,17 @@ import jax.numpy as jnp
 import numpy as np
 from jaxtyping import Array, Bool, Float
 
-from . import linalg
 from .algebra import (
     adjugate3,
     cholesky_solve_unrolled,
     cholesky_unrolled,
     cubic_real_roots,
+    normal_equations,
     null_vector3,
     pencil_cubic,
     safe_div,
     safe_sqrt,
+    symmetric_eigh3,
 )
 from .homogeneous import conic_from_coefficients, normalize_conic, similarity
 
@@ -125,20 +126,20 @@ def fit_ellipse_geometric(
     x = jnp.where(valid, (points[:, 0] - moments.centroid[0]) * scale, 0.0)
     y = jnp.where(valid, (points[:, 1] - moments.centroid[1]) * scale, 0.0)
 
-    def normal_equations(e):
+    def linearised(e):
         r, jac = sampson_residuals(e, x, y)
-        r, jac = r * weight, jac * weight[:, None]
-        return r, jac.T @ jac, jac.T @ r
+        r = r * weight
+        return r, *normal_equations(jac, r, weight)
 
     def step(e):
-        _, jtj, jtr = normal_equations(e)
+        _, jtj, jtr = linearised(e)
         damping = 1e-12 * jnp.trace(jtj) * jnp.eye(5, dtype=jtj.dtype)
         return e - cholesky_solve_unrolled(jtj + damping, jtr)
 
     # Unrolled (`steps` is static): XLA fuses across the steps, 20 % faster than a loop.
     for _ in range(steps):
         e = step(e)
-    r, jtj, _ = normal_equations(e)
+    r, jtj, _ = linearised(e)
     sqrt_info = cholesky_unrolled(jtj).T
     return EllipseFit(
         e, sqrt_info, jnp.sum(r * r) / scale**2, moments.count, moments.centroid, scale
@@ -231,7 +232,7 @@ def conic_fit_checks(moments: ContourMoments) -> tuple[Bool[Array, ""], Bool[Arr
     """
     reduced, _, _ = _reduced_scatter(jax.lax.stop_gradient(moments))
     reduced = jnp.where(jnp.all(jnp.isfinite(reduced)), reduced, jnp.eye(3, dtype=reduced.dtype))
-    evals, evecs = linalg.eigh(reduced)
+    evals, evecs = symmetric_eigh3(reduced)
     a, b, c = evecs[0, 0], evecs[1, 0], evecs[2, 0]
     # Rounding leaves a zero eigenvalue at about eps relative to the entries (O(1) in the
     # normalised frame), not to the largest eigenvalue; full contours give a ratio near 0.5.

@@ -60,8 +60,15 @@ def cone_from_conic(
     # With det > 0 the single eigenvalue is the positive (largest) one.
     cone = jnp.where(det3(cone) > 0, cone, -cone)
     eye = jnp.eye(3, dtype=cone.dtype)
-    roots, _ = cubic_real_roots(pencil_cubic(cone, eye))
+    # λ₁'s value from the cubic, its derivative `vᵀ dQ̂ v` (first-order perturbation of a
+    # simple eigenvalue) from the axis: the cubic's own derivative passes near its double
+    # root (the pair, equal without noise), where rounding decides the branch and XLA's CPU
+    # backend was seen to give a wrong derivative under `jit(vmap(jacrev))`.
+    fixed = jax.lax.stop_gradient(cone)
+    roots, _ = cubic_real_roots(pencil_cubic(fixed, eye))
     lam = jnp.max(roots)
+    v = jax.lax.stop_gradient(null_vector3(fixed - lam * eye))
+    lam = lam + v @ (cone - fixed) @ v
     axis = null_vector3(cone - lam * eye)
     axis = jnp.where(axis[2] < 0, -axis, axis)
     tan2 = safe_div(-2 * lam, jnp.trace(cone) - lam)
