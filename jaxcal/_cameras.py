@@ -242,10 +242,6 @@ def _consistent_focal_lengths(single: Calibration, radii, iterations: int = 3) -
 
         X = jax.vmap(lambda f: jax.vmap(centres)(f, cameras))(factors)
         X = X.reshape(factors.shape + (-1, 3))  # (G, C, M, 3)
-        # The centres are formed once: fused into the pairs' differences below, XLA would
-        # compute every centre again for each of its M − 1 pairs (the pairs then cost 2.5× the
-        # centres; same values).
-        X = jax.lax.optimization_barrier(X)
         seen = jnp.all(jnp.isfinite(X), -1) & jnp.any(X != 0, -1)
         diff = X[:, :, first] - X[:, :, second]
         # The squares summed by hand: a reduction over an axis of 3 is slow on the CPU.
@@ -885,7 +881,7 @@ def _poor_fit_message(rig: RigCalibration) -> str:
     )
 
 
-CAMERAS_CHUNK = 4
+CAMERAS_CHUNK = 8
 """Rigs per compiled `vmap` of `calibrate_cameras_batch` (its default `chunk`)."""
 
 

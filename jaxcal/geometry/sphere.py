@@ -10,7 +10,15 @@ import jax
 import jax.numpy as jnp
 from jaxtyping import Array, Float, PRNGKeyArray
 
-from .algebra import cubic_real_roots, det3, null_vector3, pencil_cubic, safe_div, safe_sqrt
+from .algebra import (
+    cubic_real_roots,
+    det3,
+    null_vector3,
+    pencil_cubic,
+    safe_div,
+    safe_sqrt,
+    solve3,
+)
 from .distortion import project
 from .homogeneous import normalize_conic
 
@@ -41,6 +49,34 @@ def sphere_conic(
     return normalize_conic(k_inv.T @ cone_matrix(centre / radius) @ k_inv)
 
 
+@jax.custom_jvp
+def _simple_eigenpair(cone: Float[Array, "3 3"]) -> tuple[Float[Array, ""], Float[Array, "3"]]:
+    """The largest eigenvalue of a symmetric 3 × 3 matrix whose other two are close or equal,
+    and its unit eigenvector: the cubic's largest root and the null vector of `Q − λ I`.
+
+    The derivative is first-order perturbation of a simple eigenpair (`dλ = vᵀ dQ v`,
+    `dv = −(Q − λ I + v vᵀ)⁻¹ (I − v vᵀ) dQ v`), not the closed form's own: that passes through
+    the cubic's near-double root, where rounding decides the branch (XLA's CPU backend gave a
+    wrong derivative under `jit(vmap(jacrev))` on one CPU and not another).
+    """
+    eye = jnp.eye(3, dtype=cone.dtype)
+    roots, _ = cubic_real_roots(pencil_cubic(cone, eye))
+    lam = jnp.max(roots)
+    return lam, null_vector3(cone - lam * eye)
+
+
+@_simple_eigenpair.defjvp
+def _simple_eigenpair_jvp(primals, tangents):
+    (cone,), (cone_dot,) = primals, tangents
+    lam, v = _simple_eigenpair(cone)
+    cone_dot = 0.5 * (cone_dot + cone_dot.T)
+    w = cone_dot @ v
+    lam_dot = v @ w
+    eye = jnp.eye(3, dtype=cone.dtype)
+    v_dot = -solve3(cone - lam * eye + jnp.outer(v, v), w - lam_dot * v)
+    return (lam, v), (lam_dot, v_dot)
+
+
 def cone_from_conic(
     conic: Float[Array, "3 3"], K: Float[Array, "3 3"]
 ) -> tuple[Float[Array, "3"], Float[Array, ""]]:
@@ -59,17 +95,7 @@ def cone_from_conic(
     cone = cone / jnp.sqrt(jnp.sum(cone**2))
     # With det > 0 the single eigenvalue is the positive (largest) one.
     cone = jnp.where(det3(cone) > 0, cone, -cone)
-    eye = jnp.eye(3, dtype=cone.dtype)
-    # λ₁'s value from the cubic, its derivative `vᵀ dQ̂ v` (first-order perturbation of a
-    # simple eigenvalue) from the axis: the cubic's own derivative passes near its double
-    # root (the pair, equal without noise), where rounding decides the branch and XLA's CPU
-    # backend was seen to give a wrong derivative under `jit(vmap(jacrev))`.
-    fixed = jax.lax.stop_gradient(cone)
-    roots, _ = cubic_real_roots(pencil_cubic(fixed, eye))
-    lam = jnp.max(roots)
-    v = jax.lax.stop_gradient(null_vector3(fixed - lam * eye))
-    lam = lam + v @ (cone - fixed) @ v
-    axis = null_vector3(cone - lam * eye)
+    lam, axis = _simple_eigenpair(cone)
     axis = jnp.where(axis[2] < 0, -axis, axis)
     tan2 = safe_div(-2 * lam, jnp.trace(cone) - lam)
     alpha = jnp.arctan(safe_sqrt(tan2))
