@@ -2,10 +2,11 @@
 
 - NaN-safe elementwise helpers (`safe_sqrt`, `safe_div`, ...): finite values and finite
   gradients at singular points.
-- Real roots of cubics and null vectors of 3 × 3 matrices in closed form. The pencil of two
-  conics and the direct ellipse fit both reduce to a 3 × 3 generalised eigenproblem; solving it
-  through the characteristic cubic keeps every step elementwise (fast under `vmap` on CPU,
-  portable to any device) and differentiable; `jnp.linalg.eig` has neither property.
+- Real roots of cubics, null vectors of 3 × 3 matrices and the symmetric 3 × 3 eigenproblem
+  (`symmetric_eigh3`) in closed form. The pencil of two conics and the direct ellipse fit both
+  reduce to a 3 × 3 generalised eigenproblem; solving it through the characteristic cubic keeps
+  every step elementwise (fast under `vmap` on CPU, portable to any device) and differentiable;
+  `jnp.linalg.eig` has neither property.
 - Small dense linear algebra written out elementwise. Under `vmap` on XLA's CPU backend a
   batched LAPACK call costs microseconds per small matrix; the same factorisation unrolled into
   elementwise operations on the batch axis is an order of magnitude faster (DESIGN, "Speed").
