@@ -97,7 +97,9 @@ def test_fit_exact_on_noise_free_ellipse():
     _, jac = sampson_residuals(fit.ellipse, xn, yn)
     U = np.asarray(fit.sqrt_info)
     np.testing.assert_allclose(np.tril(U, -1), 0, atol=0)
-    np.testing.assert_allclose(U.T @ U, np.asarray(jac.T @ jac), rtol=1e-10)
+    jtj = np.asarray(jac.T @ jac)
+    # Entries that vanish by symmetry are rounding noise, whatever the order of summation.
+    np.testing.assert_allclose(U.T @ U, jtj, rtol=1e-10, atol=1e-12 * np.abs(jtj).max())
 
 
 def test_fit_exact_on_opencv_sphere_images():
