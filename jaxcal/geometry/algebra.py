@@ -64,13 +64,18 @@ def null_vector3(m: Float[Array, "*batch 3 3"]) -> Float[Array, "*batch 3"]:
     adjugate): for a matrix whose smallest singular value is small but not zero this is the
     right singular vector of that value to first order.
     """
+    v, n2 = _largest_row_cross(m)
+    return v / safe_sqrt(n2)[..., None]
+
+
+def _largest_row_cross(m: Float[Array, "*batch 3 3"]):
+    """The largest cross product of two rows of `m` and its squared norm."""
     r0, r1, r2 = m[..., 0, :], m[..., 1, :], m[..., 2, :]
     cands = jnp.stack([jnp.cross(r1, r2), jnp.cross(r2, r0), jnp.cross(r0, r1)], axis=-2)
     norms2 = jnp.sum(cands**2, axis=-1)
     best = jnp.argmax(norms2, axis=-1)
     v = jnp.take_along_axis(cands, best[..., None, None], axis=-2)[..., 0, :]
-    n2 = jnp.take_along_axis(norms2, best[..., None], axis=-1)[..., 0]
-    return v / safe_sqrt(n2)[..., None]
+    return v, jnp.take_along_axis(norms2, best[..., None], axis=-1)[..., 0]
 
 
 def pencil_cubic(
@@ -250,13 +255,7 @@ def _symmetric_eigh3(a: Float[Array, "*batch 3 3"]):
     top = r >= 0  # the largest eigenvalue is the isolated one (else the smallest)
     iso = q + 2 * p * jnp.where(top, jnp.cos(phi), jnp.cos(phi + 2 * jnp.pi / 3))
     # Its eigenvector: the largest cross product of two rows of b − λ I (rank 2).
-    m = b - iso[..., None, None] * eye
-    r0, r1, r2 = m[..., 0, :], m[..., 1, :], m[..., 2, :]
-    cands = jnp.stack([jnp.cross(r1, r2), jnp.cross(r2, r0), jnp.cross(r0, r1)], axis=-2)
-    norms2 = jnp.sum(cands**2, axis=-1)
-    best = jnp.argmax(norms2, axis=-1)
-    v_iso = jnp.take_along_axis(cands, best[..., None, None], axis=-2)[..., 0, :]
-    n2 = jnp.take_along_axis(norms2, best[..., None], axis=-1)[..., 0]
+    v_iso, n2 = _largest_row_cross(b - iso[..., None, None] * eye)
     v_iso = _unit_or(v_iso, n2, axes[0])
     # An orthonormal basis (u, w) of its complement, where b is the 2 × 2 symmetric matrix
     # `mm`; a rotation by θ diagonalises it (accurate for a close or repeated pair).
