@@ -205,7 +205,9 @@ def _focal_offsets() -> list[np.ndarray]:
     return offsets
 
 
-def _consistent_focal_lengths(single: Calibration, radii, iterations: int = 3) -> Calibration:
+def _consistent_focal_lengths(
+    single: Calibration, radii, iterations: int = 3, widen: Array | None = None
+) -> Calibration:
     """Every camera's linear K with its focal lengths (fx, fy, skew) scaled so that the
     distances between its sphere centres agree with the other cameras', and its centres at it.
 
@@ -222,6 +224,10 @@ def _consistent_focal_lengths(single: Calibration, radii, iterations: int = 3) -
     up to 143 %, become 0.6 %, up to 2.6 %; the joint refinement's steps per chunk of 4 rigs
     14.1 → 6.9). A camera with fewer than 3 pairs of centres shared with the others keeps the
     factor it has (from the start: its K).
+
+    `widen` `(C,)`: per camera, a multiplier of every level's log-offsets (default 1), for a
+    camera whose start may lie outside `FOCAL_RANGE` (a generic camera in place of a failed
+    linear solution is off by up to 4× in focal length).
     """
     n_cameras = single.K.shape[0]
     dtype = single.K.dtype
@@ -251,8 +257,9 @@ def _consistent_focal_lengths(single: Calibration, radii, iterations: int = 3) -
         return jnp.log(jnp.where(valid[None], distance, 1.0)), valid
 
     factor = jnp.ones(n_cameras, dtype)
+    widen = jnp.ones(n_cameras, dtype) if widen is None else jnp.asarray(widen, dtype)
     for offsets in _focal_offsets():
-        grid = factor[None, :] * jnp.exp(jnp.asarray(offsets, dtype))[:, None]  # (G, C)
+        grid = factor[None, :] * jnp.exp(jnp.asarray(offsets, dtype)[:, None] * widen[None, :])
         log_d, valid = log_distances(grid)
         index = jnp.full(n_cameras, len(offsets) // 2)  # the current factor
         for _ in range(iterations):
@@ -374,11 +381,9 @@ def _rig_start(
     )
     ssr = fits.ssr_px.reshape(n_cameras, n_views, n_spheres)
     single = jax.vmap(lambda p, k, e: one(p, k, None, radii, ssr_ellipse=e))(points, mask, ssr)
-    if refine:
-        # The joint refinement's start: the cameras' focal lengths made consistent.
-        single = _consistent_focal_lengths(single, radii)
     # A camera whose linear ω is indefinite (strong barrel distortion makes sphere images
-    # round) starts from a generic camera instead; the joint problem determines it.
+    # round, or noise does) starts from a generic camera instead; the joint problem
+    # determines it.
     rescue = single.status == Status.NOT_POSITIVE_DEFINITE
     K_generic, centres_generic = jax.vmap(_generic_start, in_axes=(0, 0, 0, 0, None))(
         points, mask, single.sphere_status, single.conics, radii
@@ -391,6 +396,13 @@ def _rig_start(
             jnp.where(rescue[:, None, None, None], centres_generic, single.centres),
         ),
     )
+    if refine:
+        # The joint refinement's start: the cameras' focal lengths made consistent, a generic
+        # camera's (a guessed field of view, 25–40 % of the true focal length seen on
+        # `random_camera_rig`'s layout) over the square of the range: such a start made the
+        # joint refinement crawl for 30–40 steps, and its chunk of rigs with it.
+        widen = jnp.where(rescue, 2.0, 1.0).astype(dtype)
+        single = _consistent_focal_lengths(single, radii, widen=widen)
     # Known intrinsics replace the linear ones, and the centres follow; a camera of known K
     # needs no linear solution of its own.
     K_fixed = jnp.where(fixed.K_known[:, None, None], fixed.K, single.K)

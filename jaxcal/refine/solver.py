@@ -90,6 +90,15 @@ class ArrowCholesky(lx.AbstractLinearSolver):
         return True
 
 
+NEGLIGIBLE_GAIN = 1e-10
+"""A step whose predicted reduction of the loss is at most this fraction of the loss (or 64 eps,
+whichever is larger) is at rounding level. The loss's rounding is not eps: its residuals are
+small differences of quantities hundreds of pixels large, each rounded to eps of those, so the
+loss carries a relative rounding noise of about eps · |x| / |r| (measured at joint minima in
+float64: 1e-12, a hundred times 64 eps). A reduction of 1e-10 of the loss moves the parameters
+by ~1e-5 of their standard deviations."""
+
+
 class RoundingAwareTrustRegion(optx.ClassicalTrustRegion):
     """optimistix's classical trust region, except that a step whose predicted reduction is at
     rounding level is accepted (and the step size kept).
@@ -114,7 +123,7 @@ class RoundingAwareTrustRegion(optx.ClassicalTrustRegion):
         predicted = self.predict_reduction(y_diff, f_info)
         f_min = f_info.as_min()
         eps = jnp.finfo(jnp.result_type(f_min)).eps
-        negligible = jnp.abs(predicted) <= 64 * eps * jnp.abs(f_min)
+        negligible = jnp.abs(predicted) <= max(64 * eps, NEGLIGIBLE_GAIN) * jnp.abs(f_min)
         kept = jnp.where(negligible, state.step_size, step_size).astype(state.step_size.dtype)
         keep = _RoundingState(step_size=kept, at_rounding=negligible & ~first_step)
         return keep.step_size, accept | negligible, result, keep
