@@ -1,7 +1,7 @@
 """Several cameras: accuracy of each camera alone (then posed) against the joint refinement,
 and the throughput of `calibrate_cameras_batch`.
 
-    python benchmarks/cameras.py [--rigs 16] [--repeats 3] [--sigma 0.5] [--distortion]
+    python benchmarks/cameras.py [--rigs 128] [--repeats 3] [--sigma 0.5] [--distortion]
 
 Rigs (`jaxcal.synth.camera_rigs.random_camera_rig`, the benchmark layout): 5 cameras (640 × 480)
 around a 0.5 m workspace, 1–2 m away; 3 spheres of radius 50 mm at 10 positions; 200 contour
@@ -16,7 +16,9 @@ its baseline to camera 0), |Δfx| / fx (%, every camera), and the reported 1-σ 
 - joint:   `calibrate_cameras` (the joint refinement of every K, pose and world centre).
 
 Then rigs/s of `calibrate_cameras_batch` (linear starts + joint refinement; jitted, compile
-excluded, median of the repeats), in the same run as two baselines: each camera refined alone
+excluded, median of the repeats; the default 128 rigs are 8 chunks of 8 rigs on each of two
+host devices, a batch large enough that a chunk whose slowest rig needs many steps does not
+set the rate alone), in the same run as two baselines: each camera refined alone
 then posed by the rigid fit (`calibrate_cameras_batch(refine=False, refine_single=True)`), and
 SciPy's `least_squares` (trust-region reflective, dense Jacobian from `jax.jacfwd`, both
 jitted) on the same joint problem from the same start as the first stage (the ellipse
@@ -64,7 +66,7 @@ def figures(R, t, K, rigs):
 
 def main(argv=None):
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    parser.add_argument("--rigs", type=int, default=16)
+    parser.add_argument("--rigs", type=int, default=128)
     parser.add_argument("--repeats", type=int, default=3)
     parser.add_argument("--sigma", type=float, default=0.5)
     parser.add_argument("--seed", type=int, default=0)
