@@ -525,6 +525,27 @@ def test_focal_lengths_made_consistent_across_cameras():
     )
 
 
+def test_rescued_camera_starts_at_a_consistent_focal_length():
+    """A camera whose linear ω is not positive definite starts from a generic camera (a guessed
+    field of view, here 0.24 of the true focal length); its focal length is then made consistent
+    with the other cameras' like theirs, so the joint start is within a few per cent and the
+    joint refinement needs no more steps than a rig without it (it took 41 from the guess).
+    Oracle: the rig's truth (`random_camera_rig`, seed 0, rig 370 of 512: found by search)."""
+    from jaxcal._cameras import _rig_start, _start_options
+
+    key = jax.random.split(jax.random.PRNGKey(0), 512)[370]
+    rig = random_camera_rig(key, noise_px=0.5)
+    options = _start_options("icp", False, True, False, 100)
+    start = jax.jit(functools.partial(_rig_start, **options))(rig.points, rig.mask, rig.radii)
+    status = np.asarray(start.single.status)
+    assert status[0] == Status.NOT_POSITIVE_DEFINITE, status
+    ratio = np.asarray(start.data.K0)[:, 0, 0] / np.asarray(rig.K)[:, 0, 0]
+    assert np.all(np.abs(ratio - 1) < 0.05), ratio
+    assert bool(start.first.converged) and int(start.first.steps) <= 8, start.first.steps
+    fx = np.asarray(start.first.K)[:, 0, 0] / np.asarray(rig.K)[:, 0, 0]
+    assert np.all(np.abs(fx - 1) < 0.02), fx
+
+
 def test_nanmedian_first_matches_numpy():
     """The consistent focal lengths' median of the other cameras (a min / max sorting network)
     equals `np.nanmedian` for every count of NaN among 1–6 values, ties included."""
