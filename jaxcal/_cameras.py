@@ -233,34 +233,58 @@ def _consistent_focal_lengths(
     dtype = single.K.dtype
     focal = (np.arange(3)[:, None] < 2) & (np.arange(3)[None, :] < 2)  # fx, skew, fy
     cameras = jnp.arange(n_cameras)
-    # Every pair of centres once (the distances are symmetric): P = M (M − 1) / 2.
-    first, second = np.triu_indices(single.centres.shape[1] * single.centres.shape[2], 1)
+    # Every pair of centres once (the distances are symmetric): P = M (M − 1) / 2, as a ±1
+    # matrix `(P, M)`: its product with the centres is exact (one difference of two non-zero
+    # terms) and much cheaper on the CPU than gathering the pairs.
+    n_centres = single.centres.shape[1] * single.centres.shape[2]
+    first, second = np.triu_indices(n_centres, 1)
+    pairs = np.zeros((first.size, n_centres))
+    pairs[np.arange(first.size), first] = 1.0
+    pairs[np.arange(first.size), second] = -1.0
+    pairs = jnp.asarray(pairs, dtype)
     # Row c: the other cameras.
     others = np.array([[k for k in range(n_cameras) if k != c] for c in range(n_cameras)])
 
-    def log_distances(factors):
-        """`(G, C, P)` log-distances between the centres at `factors (G, C)`, and which pairs
-        every factor of a camera sees (`(C, P)`)."""
+    def centres_and_slopes(factor):
+        """`(C, M, 3)` centres at `factor (C,)` and their derivatives by the factor."""
 
         def centres(f, c):
             K = jnp.where(focal, single.K[c] * f, single.K[c])
-            return _centres_at(single.conics[c], K, single.sphere_status[c], radii)
+            X = _centres_at(single.conics[c], K, single.sphere_status[c], radii)
+            return X.reshape(-1, 3)
 
-        X = jax.vmap(lambda f: jax.vmap(centres)(f, cameras))(factors)
-        X = X.reshape(factors.shape + (-1, 3))  # (G, C, M, 3)
-        seen = jnp.all(jnp.isfinite(X), -1) & jnp.any(X != 0, -1)
-        diff = X[:, :, first] - X[:, :, second]
+        def one(f, c):
+            return jax.jvp(lambda g: centres(g, c), (f,), (jnp.ones_like(f),))
+
+        return jax.vmap(one)(factor, cameras)
+
+    def log_distances(factor, grid):
+        """`(G, C, P)` log-distances between the centres at the factors `grid (G, C)` around
+        `factor (C,)`, and which pairs every factor of a camera sees (`(C, P)`).
+
+        A centre moves with the focal scale `f` mostly along its depth, in proportion to `f`
+        (its lateral position is fixed by its image): exactly so for a small sphere, so the
+        centres at every factor of a level come from their value and derivative at its middle
+        factor (exact there: a factor kept is bit-identical). Measured on `random_camera_rig`'s
+        layout, the factors chosen are those of exact centres at every factor to within the
+        search's final step, at a seventh of the cost."""
+        X, dX = centres_and_slopes(factor)
+        seen = jnp.all(jnp.isfinite(X), -1) & jnp.any(X != 0, -1)  # (C, M)
+        dX = jnp.where(seen[..., None] & jnp.isfinite(dX), dX, 0.0)
+        X_pairs = jnp.einsum("pm,cmi->cpi", pairs, X)
+        dX_pairs = jnp.einsum("pm,cmi->cpi", pairs, dX)
+        step = grid - factor[None, :]  # (G, C)
+        diff = X_pairs[None] + step[:, :, None, None] * dX_pairs[None]  # (G, C, P, 3)
         # The squares summed by hand: a reduction over an axis of 3 is slow on the CPU.
-        distance = jnp.sqrt(diff[..., 0] ** 2 + diff[..., 1] ** 2 + diff[..., 2] ** 2)
-        pair = seen[:, :, first] & seen[:, :, second]
-        valid = jnp.all(pair, axis=0) & jnp.all(distance > 0, axis=0)
-        return jnp.log(jnp.where(valid[None], distance, 1.0)), valid
+        d2 = diff[..., 0] ** 2 + diff[..., 1] ** 2 + diff[..., 2] ** 2
+        valid = seen[:, first] & seen[:, second] & jnp.all(d2 > 0, axis=0)
+        return 0.5 * jnp.log(jnp.where(valid[None], d2, 1.0)), valid
 
     factor = jnp.ones(n_cameras, dtype)
     widen = jnp.ones(n_cameras, dtype) if widen is None else jnp.asarray(widen, dtype)
     for offsets in _focal_offsets():
         grid = factor[None, :] * jnp.exp(jnp.asarray(offsets, dtype)[:, None] * widen[None, :])
-        log_d, valid = log_distances(grid)
+        log_d, valid = log_distances(factor, grid)
         index = jnp.full(n_cameras, len(offsets) // 2)  # the current factor
         for _ in range(iterations):
             current = jnp.where(valid, log_d[index, cameras], jnp.nan)  # (C, P)
@@ -689,11 +713,7 @@ def _check(points, mask, radii, method, batch: bool):
         raise ValueError(
             f"mask must have shape {tuple(arr.shape[:-1])}, got {tuple(jnp.shape(mask))}"
         )
-    flat = arr.reshape((-1, *arr.shape[-4:]))
-    flat_mask = None if mask is None else jnp.asarray(mask).reshape((-1, *arr.shape[-4:-1]))
-    pts, m = as_points(flat, flat_mask, batch=True)
-    pts = pts.reshape(arr.shape)
-    m = m.reshape(arr.shape[:-1])
+    pts, m = as_points(arr, mask, batch=True, leading=ndim - 4)
     if radii is None:
         raise ValueError("radii are required: the sphere radii give the scale of the poses")
     r = jnp.asarray(radii, pts.dtype)
@@ -926,11 +946,18 @@ def calibrate_cameras_batch(
         return _many(pts, m, r, axis, **options)
     per_rig = {"points": pts, "mask": m} | ({"radii": r} if axis == 0 else {})
     shared = {} if axis == 0 else {"radii": r}
-    start = map_rigs(
-        _batch_start, per_rig, shared, _start_options(**options), chunk=chunk, devices=devices
+    # The two stages chunk by chunk on each device (`then`): the first stage's results are
+    # never gathered.
+    finish = (_batch_finish, _finish_options(options))
+    return map_rigs(
+        _batch_start,
+        per_rig,
+        shared,
+        _start_options(**options),
+        chunk=chunk,
+        devices=devices,
+        then=[finish],
     )
-    finish = _finish_options(options)
-    return map_rigs(_batch_finish, start, {}, finish, chunk=chunk, devices=devices)
 
 
 def _batch_start(per_rig, shared, **options):

@@ -85,6 +85,7 @@ def map_rigs(
     *,
     chunk: int | None,
     devices: Sequence[jax.Device] | None = None,
+    then: Sequence[tuple[Callable, dict]] = (),
 ):
     """`fn(per_rig, shared, **options)` mapped over the leading rig axis of every leaf of
     `per_rig` (`shared` is the same for all rigs), on every device of `devices`, in chunks.
@@ -99,17 +100,26 @@ def map_rigs(
     - `chunk`: rigs per compiled `vmap`; None: one `vmap` over each device's shard (results
       then depend on the batch size in the last bits).
     - `devices`: default every local device.
+    - `then`: later stages `(fn_k, options_k)`, each a function like `fn` applied to the
+      previous stage's output for the same chunk (`fn_k(previous, {}, **options_k)`), on the
+      same device: a pipeline of separately compiled programs whose intermediate results are
+      never gathered and cut again (for a pytree of many leaves, those eager slices and
+      concatenations cost as much as a small program).
 
     **Returns:**
 
-    `fn`'s output with a leading rig axis `B`, sharded along `rigs` over the devices.
+    The last stage's output with a leading rig axis `B`, sharded along `rigs` over the devices.
     """
     mesh = rig_mesh(devices)
     devices = list(mesh.devices.flat)
     n_rigs = jax.tree.leaves(per_rig)[0].shape[0]
-    options = tuple(sorted((options or {}).items()))
+    stages = [(fn, options), *then]
+    stages = [(f, tuple(sorted((o or {}).items()))) for f, o in stages]
     if not n_rigs:
-        return _vmapped(per_rig, shared, fn, options)
+        out = _vmapped(per_rig, shared, *stages[0])
+        for f, o in stages[1:]:
+            out = _vmapped(out, {}, f, o)
+        return out
     if any(isinstance(x, jax.core.Tracer) for x in jax.tree.leaves((per_rig, shared))):
         # Traced (under the caller's `jit` or `eval_shape`): the same chunks, placed by the
         # caller's program rather than by device.
@@ -139,10 +149,13 @@ def map_rigs(
         common = shared if device is None else jax.device_put(shared, device)
         chunks = [jax.tree.map(lambda x, i=i: x[i : i + size], block) for i in starts]
         inputs.append((chunks, common))
-    parts = [[] for _ in devices]
-    for i in range(len(starts)):
-        for (chunks, common), done in zip(inputs, parts, strict=True):
-            done.append(_vmapped(chunks[i], common, fn, options))
+    parts = [chunks for chunks, _ in inputs]
+    for k, (f, o) in enumerate(stages):
+        common = [c for _, c in inputs] if k == 0 else [{}] * len(devices)
+        parts = [list(chunks) for chunks in parts]
+        for i in range(len(starts)):
+            for d in range(len(devices)):
+                parts[d][i] = _vmapped(parts[d][i], common[d], f, o)
     shards = [_concatenated(done) for done in parts]
     if mesh.size == 1:
         return jax.tree.map(lambda x: x[:n_rigs], shards[0])

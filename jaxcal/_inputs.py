@@ -108,13 +108,16 @@ def real_array(value, name: str, *, stacklevel: int = 3):
     )
 
 
-def as_points(points, mask, batch: bool):
+def as_points(points, mask, batch: bool, *, leading: int | None = None):
     """Validate shapes and dtypes; returns float arrays and a bool mask (`real_array` for
-    the dtypes)."""
+    the dtypes). `leading`: the number of batch axes before `(V, S, N, 2)` (default 1 with
+    `batch`, else 0), so that a caller with several (cameras and rigs) need not reshape, which
+    copies a JAX array."""
     original = points.dtype if isinstance(points, (jax.Array, np.ndarray)) else None
     arr = real_array(points, "points", stacklevel=4)
-    want = "(B, V, S, N, 2)" if batch else "(V, S, N, 2)"
-    ndim = 5 if batch else 4
+    leading = int(batch) if leading is None else leading
+    want = "(" + "B, " * leading + "V, S, N, 2)"
+    ndim = 4 + leading
     if arr.ndim != ndim or arr.shape[-1] != 2:
         hint = " (one view? use points[None])" if not batch and arr.ndim == 3 else ""
         raise ValueError(f"points must have shape {want}, got {tuple(arr.shape)}{hint}")

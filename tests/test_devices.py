@@ -296,3 +296,31 @@ def test_cli_sets_host_devices():
     )
     assert done.returncode == 0, done.stderr[-2000:]
     assert int(done.stdout.split()[-1]) == max(os.cpu_count(), 1)
+
+
+def _stage_one(per_rig, shared, *, power):
+    """A rig's first stage: a pytree of several leaves (as `calibrate_cameras_batch`'s is)."""
+    x = per_rig["x"]
+    return {"sum": jnp.sum(x**power) + shared["offset"], "x": x, "sorted": jnp.sort(x)}
+
+
+def _stage_two(start, shared, *, scale):
+    del shared
+    return start["sum"] * scale + start["sorted"][0] - start["x"][-1]
+
+
+@pytest.mark.parametrize("chunk", [4, None])
+def test_map_rigs_then_equals_separate_calls(chunk):
+    """`then` runs the later stages chunk by chunk without gathering the first stage's
+    results: the same values as two `map_rigs` calls, padded batch and `chunk=None` included."""
+    x = jax.random.normal(jax.random.PRNGKey(0), (10, 7))
+    per_rig, shared = {"x": x}, {"offset": jnp.asarray(0.5)}
+    start = _devices.map_rigs(_stage_one, per_rig, shared, {"power": 3}, chunk=chunk)
+    separate = _devices.map_rigs(_stage_two, start, {}, {"scale": 2.0}, chunk=chunk)
+    piped = _devices.map_rigs(
+        _stage_one, per_rig, shared, {"power": 3}, chunk=chunk, then=[(_stage_two, {"scale": 2.0})]
+    )
+    expected = 2.0 * (jnp.sum(x**3, axis=1) + 0.5) + jnp.min(x, axis=1) - x[:, -1]
+    assert piped.shape == (10,)
+    np.testing.assert_array_equal(piped, separate)
+    np.testing.assert_allclose(piped, expected, rtol=1e-12)

@@ -110,7 +110,9 @@ def fit_ellipse_geometric(
     **Arguments:**
 
     - `points`: `(N, 2)` pixels; `mask`: `(N,)` valid points (padding may hold anything).
-    - `steps`: Gauss–Newton iterations (quadratic convergence from the direct fit).
+    - `steps`: Gauss–Newton iterations from the direct fit (Sampson's residuals make it
+      converge linearly, fast: measured, each step shrinks the distance to the optimum
+      ~50× at σ = 0.5 px, to under 1e-6 of its standard deviation after 3).
 
     **Returns:**
 
@@ -126,20 +128,22 @@ def fit_ellipse_geometric(
     x = jnp.where(valid, (points[:, 0] - moments.centroid[0]) * scale, 0.0)
     y = jnp.where(valid, (points[:, 1] - moments.centroid[1]) * scale, 0.0)
 
-    def linearised(e):
+    def residuals(e):
         r, jac = sampson_residuals(e, x, y)
-        r = r * weight
-        return r, *normal_equations(jac, r, weight)
-
-    def step(e):
-        _, jtj, jtr = linearised(e)
-        damping = 1e-12 * jnp.trace(jtj) * jnp.eye(5, dtype=jtj.dtype)
-        return e - cholesky_solve_unrolled(jtj + damping, jtr)
+        return r * weight, jac
 
     # Unrolled (`steps` is static): XLA fuses across the steps, 20 % faster than a loop.
-    for _ in range(steps):
-        e = step(e)
-    r, jtj, _ = linearised(e)
+    r, jac = residuals(e)
+    jtj, jtr = normal_equations(jac, r, weight)
+    for i in range(steps):
+        damping = 1e-12 * jnp.trace(jtj) * jnp.eye(5, dtype=jtj.dtype)
+        e = e - cholesky_solve_unrolled(jtj + damping, jtr)
+        r, jac = residuals(e)
+        if i + 1 < steps:
+            jtj, jtr = normal_equations(jac, r, weight)
+    # The information from the last step's Jacobian (one step before the fit: relative
+    # differences ~1e-7 at σ = 0.5 px, none without noise), which spares a fourth pass of
+    # normal equations; the residuals at the fit itself.
     sqrt_info = cholesky_unrolled(jtj).T
     return EllipseFit(
         e, sqrt_info, jnp.sum(r * r) / scale**2, moments.count, moments.centroid, scale
