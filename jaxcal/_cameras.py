@@ -191,7 +191,9 @@ camera's linear focal lengths."""
 FOCAL_GRID = (13, 7, 5, 3)
 """Factors per level of `_consistent_focal_lengths`' coarse-to-fine search: the first level
 spans the whole range, evenly in log; each next one spans ± the previous level's spacing around
-the factor chosen there (final spacing 1.3 %; the joint refinement does the rest)."""
+the factor chosen there (final spacing 2.5 % in log, the last level at the spacing of the one
+before it: it settles each camera against the others' final factors; the joint refinement does
+the rest)."""
 
 
 def _focal_offsets() -> list[np.ndarray]:
