@@ -267,9 +267,9 @@ def _consistent_focal_lengths(
         A centre moves with the focal scale `f` mostly along its depth, in proportion to `f`
         (its lateral position is fixed by its image): exactly so for a small sphere, so the
         centres at every factor of a level come from their value and derivative at its middle
-        factor (exact there: a factor kept is bit-identical). Measured on `random_camera_rig`'s
-        layout, the factors chosen are those of exact centres at every factor to within the
-        search's final step, at a seventh of the cost."""
+        factor (exact there: a factor kept is bit-identical). Measured on 512 rigs of
+        `random_camera_rig`'s layout against exact centres at every factor: every rig's joint
+        refinement took the same steps to the same accuracy, and the search cost a third."""
         X, dX = centres_and_slopes(factor)
         seen = jnp.all(jnp.isfinite(X), -1) & jnp.any(X != 0, -1)  # (C, M)
         dX = jnp.where(seen[..., None] & jnp.isfinite(dX), dX, 0.0)

@@ -149,13 +149,13 @@ def map_rigs(
         common = shared if device is None else jax.device_put(shared, device)
         chunks = [jax.tree.map(lambda x, i=i: x[i : i + size], block) for i in starts]
         inputs.append((chunks, common))
-    parts = [chunks for chunks, _ in inputs]
+    # Every chunk of a stage is dispatched before any of the next (a later stage waiting on
+    # its input would hold one of the device's workers).
+    parts = [list(chunks) for chunks, _ in inputs]
     for k, (f, o) in enumerate(stages):
-        common = [c for _, c in inputs] if k == 0 else [{}] * len(devices)
-        parts = [list(chunks) for chunks in parts]
         for i in range(len(starts)):
-            for d in range(len(devices)):
-                parts[d][i] = _vmapped(parts[d][i], common[d], f, o)
+            for d, (_, common) in enumerate(inputs):
+                parts[d][i] = _vmapped(parts[d][i], common if k == 0 else {}, f, o)
     shards = [_concatenated(done) for done in parts]
     if mesh.size == 1:
         return jax.tree.map(lambda x: x[:n_rigs], shards[0])
