@@ -126,7 +126,8 @@ def calibrate_rig(
 
     Arguments as for `calibrate`; `mask` is required. `ssr_ellipse`: where the caller has
     them, every sphere image's SSR (pixels²) against its own geometric ellipse fit on the
-    valid points (`EllipseFit.ssr_px`), the quality check's reference; None: fitted here.
+    valid points (`EllipseFit.ssr_px`), the quality check's reference; None: the
+    refinement's own fits with `refine`, else fitted here (one Gauss–Newton step).
     Returns a `Calibration` whose `status` is an int array.
     """
     dtype = points.dtype
@@ -196,6 +197,10 @@ def calibrate_rig(
                     q0=jnp.where(start_ok, profile.q[best], data.q0),
                 )
             result = refine_rig(data, layout)
+            if ssr_ellipse is None:
+                # The quality check's reference: the refinement's own geometric ellipse fits
+                # of the same points (zero for images not used, which are not checked).
+                ssr_ellipse = data.fits.ssr_px.reshape(status.shape)
             if profiled:
                 n_used = jnp.sum(weight * flat_good[:, None])
                 ssr_min = result.rms_px**2 * n_used

@@ -144,3 +144,36 @@ def test_jackknife_std_is_the_leave_one_out_spread():
     corr = lambda c: np.asarray(c.cov) / np.outer(np.sqrt(np.diag(c.cov)), np.sqrt(np.diag(c.cov)))  # noqa: E731
     np.testing.assert_allclose(corr(wide), corr(cal), atol=1e-12)
     assert jackknife_std(points[:1, :1], mask[:1, :1], refine=True) is None  # too few images
+
+
+def test_outline_modes_are_the_polar_harmonics():
+    """`outline_modes` (no transcendental functions) against arctan2, cos and sin of the polar
+    angle about the used points' centroid; a point at the centroid has φ = 0; unused points 0."""
+    from jaxcal.refine.outline import outline_modes
+
+    rng = np.random.default_rng(3)
+    points = rng.normal(size=(40, 2)) * 30 + 400
+    weight = (rng.random(40) > 0.2).astype(float)
+    weight[0] = 0.0
+    points[0] = (weight[:, None] * points).sum(0) / weight.sum()  # the others' centroid,
+    weight[0] = 1.0  # which stays the centroid with it: φ = arctan2(0, 0) = 0 there
+    centroid = (weight[:, None] * points).sum(0) / weight.sum()
+    d = points - centroid
+    phi = np.arctan2(d[:, 1], d[:, 0])
+    phi[0] = 0.0
+    want = np.stack([np.ones(40), np.cos(phi), np.sin(phi), np.cos(2 * phi), np.sin(2 * phi)])
+    got = np.asarray(outline_modes(jnp.asarray(points), jnp.asarray(weight)))
+    np.testing.assert_allclose(got, want * weight, atol=1e-12)
+
+
+def test_forward_substitution_solves_lower_triangular_systems():
+    from jaxcal.geometry.algebra import forward_substitution
+
+    rng = np.random.default_rng(0)
+    lower = np.tril(rng.normal(size=(5, 5))) + 3 * np.eye(5)
+    b = rng.normal(size=(5, 4))
+    np.testing.assert_allclose(
+        np.asarray(forward_substitution(jnp.asarray(lower), jnp.asarray(b))),
+        np.linalg.solve(lower, b),
+        rtol=1e-12,
+    )

@@ -178,8 +178,10 @@ def cholesky_unrolled(a: Float[Array, "n n"]) -> Float[Array, "n n"]:
     return jnp.stack([jnp.stack(row) for row in lower])
 
 
-def cho_solve(lower: Float[Array, "n n"], b: Float[Array, " n"]) -> Float[Array, " n"]:
-    """Solve `L Lᵀ x = b` given the lower Cholesky factor `L`, unrolled."""
+def forward_substitution(
+    lower: Float[Array, "n n"], b: Float[Array, "n ..."]
+) -> Float[Array, "n ..."]:
+    """Solve `L y = b` for lower triangular `L`, unrolled; `b`'s trailing axes are columns."""
     n = lower.shape[-1]
     if n == 0:
         return b
@@ -188,6 +190,16 @@ def cho_solve(lower: Float[Array, "n n"], b: Float[Array, " n"]) -> Float[Array,
     for i in range(n):
         s = b[i] - sum((lower[i, k] * y[k] for k in range(i)), start=zero)
         y.append(safe_div(s, lower[i, i]))
+    return jnp.stack(y)
+
+
+def cho_solve(lower: Float[Array, "n n"], b: Float[Array, " n"]) -> Float[Array, " n"]:
+    """Solve `L Lᵀ x = b` given the lower Cholesky factor `L`, unrolled."""
+    n = lower.shape[-1]
+    if n == 0:
+        return b
+    zero = jnp.zeros_like(b[0])
+    y = forward_substitution(lower, b)
     x = [zero] * n
     for i in reversed(range(n)):
         s = y[i] - sum((lower[k, i] * x[k] for k in range(i + 1, n)), start=zero)

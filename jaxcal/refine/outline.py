@@ -46,10 +46,14 @@ def outline_modes(points: Float[Array, "N 2"], weight: Float[Array, " N"]) -> Fl
     """
     centroid = jnp.sum(weight[:, None] * points, axis=0) / jnp.maximum(jnp.sum(weight), 1.0)
     d = points - centroid[None]
-    phi = jnp.arctan2(d[:, 1], d[:, 0])
-    modes = jnp.stack(
-        [jnp.ones_like(phi), jnp.cos(phi), jnp.sin(phi), jnp.cos(2 * phi), jnp.sin(2 * phi)]
-    )
+    # cos φ, sin φ from the offset itself and the double angle from them: no transcendental
+    # function (arctan2, cos, sin were most of the refinement's outline-error cost on CPUs).
+    r2 = d[:, 0] ** 2 + d[:, 1] ** 2
+    at_centroid = r2 == 0  # φ = 0 there, as arctan2(0, 0)
+    inv = jax.lax.rsqrt(jnp.where(at_centroid, 1.0, r2))
+    cos = jnp.where(at_centroid, 1.0, d[:, 0] * inv)
+    sin = jnp.where(at_centroid, 0.0, d[:, 1] * inv)
+    modes = jnp.stack([jnp.ones_like(cos), cos, sin, cos * cos - sin * sin, 2 * cos * sin])
     return modes * weight[None]
 
 

@@ -27,7 +27,13 @@ from jax.custom_derivatives import SymbolicZero
 from jaxtyping import Array, Bool, Float
 
 from .._parameters import PARAMETER_NAMES
-from ..geometry.algebra import cholesky_solve_unrolled, safe_div, safe_norm, safe_sqrt
+from ..geometry.algebra import (
+    cholesky_solve_unrolled,
+    forward_substitution,
+    safe_div,
+    safe_norm,
+    safe_sqrt,
+)
 from ..geometry.distortion import distortion_jacobian, to_pixels, undistort
 from ..geometry.ellipse import (
     EllipseFit,
@@ -401,16 +407,14 @@ def outline_mode_rows(y, data: RefineData, layout: Layout, r=None):
         # The whitened ellipse residuals `U (e_pred − e_fit) / scale` move with the fit of the
         # moved points: `Δe = (JₑᵀJₑ)⁻¹ Jₑᵀ Δr` (Jₑ the points' Sampson Jacobian at the fit,
         # Δr = scale · u for a unit normal offset u in pixels), so the rows are
-        # `U Δe / scale = U (JₑᵀJₑ)⁻¹ Jₑᵀ u`.
+        # `U Δe / scale = U (JₑᵀJₑ)⁻¹ Jₑᵀ u = U⁻ᵀ Jₑᵀ u` (UᵀU = JₑᵀJₑ, the fit's information).
         def rows(fit, points, weight):
             x = (points - fit.centroid[None]) * fit.scale
             _, jac_e = sampson_residuals(fit.ellipse, x[:, 0], x[:, 1])
-            jac_e = jac_e * weight[:, None]
-            jtu = jac_e.T @ outline_modes(points, weight).T  # (5, 5 modes)
-            delta = jax.vmap(cholesky_solve_unrolled, in_axes=(None, 1), out_axes=1)(
-                jac_e.T @ jac_e, jtu
-            )
-            return fit.sqrt_info @ delta
+            modes = outline_modes(points, weight)  # zero where unused
+            # Jₑᵀ u as sums of elementwise products (faster than a matrix product under vmap).
+            jtu = jnp.stack([jnp.stack([jnp.sum(c * u) for u in modes]) for c in jac_e.T])
+            return forward_substitution(fit.sqrt_info.T, jtu)
 
         mode_rows = jax.vmap(rows)(data.fits, data.points, data.weight)
         r_ellipse = r[: 5 * m].reshape(m, 5)
@@ -471,18 +475,29 @@ def refine(
     A `Refinement`; `cov` is σ̂² (JᵀJ)⁻¹ of `layout.estimated` with every sphere free,
     σ̂² = SSR / (points − parameters), plus the outline errors' `τ² X Xᵀ`.
     """
+    sol = solve(data, layout, max_steps=max_steps, rtol=rtol, atol=atol)
+    return finish(sol.value, sol.result, sol.stats["num_steps"], data, layout, outline=outline)
+
+
+def solve(data: RefineData, layout: Layout, *, max_steps: int, rtol: float, atol: float):
+    """The Levenberg–Marquardt solve of `refine` alone: an `optimistix.Solution` whose `value`
+    is the parameter vector `[p_camera, δq_1, …, δq_M]` (`_unpack`)."""
     n_spheres = data.q0.shape[0]
     fn = lambda y, args: residuals(y, data, layout)  # noqa: E731
     y0 = jnp.zeros(layout.size + 3 * n_spheres, data.K0.dtype)
     # float32 cannot meet float64 tolerances: no tighter than 1000 ulp.
     floor = 1000 * float(jnp.finfo(data.K0.dtype).eps)
     solver = LevenbergMarquardt(rtol=max(rtol, floor), atol=max(atol, floor), n_global=layout.size)
-    sol = optx.least_squares(
+    return optx.least_squares(
         fn, solver, y0, max_steps=max_steps, throw=False, adjoint=optx.ImplicitAdjoint()
     )
-    y = sol.value
+
+
+def finish(y, result, steps, data: RefineData, layout: Layout, *, outline: bool = True):
+    """`refine`'s `Refinement` at the solution `y` of `solve` (with its `optimistix.RESULTS`
+    `result` and step count): σ̂², the covariance and the outline errors."""
     K, dist, q, _ = _unpack(y, data, layout)
-    r = fn(y, None)
+    r = residuals(y, data, layout)
 
     used = jnp.sum(data.usable)
     n_points = jnp.sum(data.weight * data.usable[:, None])
@@ -509,8 +524,7 @@ def refine(
     else:
         undistorted_ok = jnp.array(True)
     rms = jnp.sqrt(ssr / jnp.maximum(n_points, 1.0))
-    converged = sol.result == optx.RESULTS.successful
-    steps = sol.stats["num_steps"]
+    converged = result == optx.RESULTS.successful
     return Refinement(K, dist, q, cov, converged, undistorted_ok, rms, steps, outline_var)
 
 
