@@ -97,16 +97,16 @@ def stage(name, fn, args, repeats, rigs, rates, steps=1.0, floor_note=""):
 
 def print_table(title, rows, total_us, batch_us):
     print(f"\n{title}")
-    print(f"{'stage':44s} {'µs/rig':>8s} {'share':>6s} {'kflop':>8s} {'kB':>8s} "
+    print(f"{'stage':50s} {'µs/rig':>8s} {'share':>6s} {'kflop':>8s} {'kB':>8s} "
           f"{'floor µs':>9s} {'× floor':>8s}")  # fmt: skip
     for name, us, flops, nbytes, floor, note in rows:
         ratio = us / max(floor, 1e-12)
-        print(f"{name:44s} {us:8.2f} {us / total_us:6.1%} {flops / 1e3:8.1f} {nbytes / 1e3:8.1f} "
+        print(f"{name:50s} {us:8.2f} {us / total_us:6.1%} {flops / 1e3:8.1f} {nbytes / 1e3:8.1f} "
               f"{floor:9.3f} {ratio:8.1f}{'  ' + note if note else ''}")  # fmt: skip
     floor = sum(r[4] for r in rows)
-    print(f"{'sum of the stages':44s} {total_us:8.2f} {1:6.1%} {'':8s} {'':8s} {floor:9.3f} "
+    print(f"{'sum of the stages':50s} {total_us:8.2f} {1:6.1%} {'':8s} {'':8s} {floor:9.3f} "
           f"{total_us / floor:8.1f}")  # fmt: skip
-    print(f"{'calibrate_batch, one device':44s} {batch_us:8.2f}   ({1e6 / batch_us:,.0f} rigs/s)")
+    print(f"{'calibrate_batch, one device':50s} {batch_us:8.2f}   ({1e6 / batch_us:,.0f} rigs/s)")
 
 
 def main(argv=None):

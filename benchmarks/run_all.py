@@ -1,6 +1,6 @@
 """Run every benchmark and write benchmarks/RESULTS.md (one command, one Markdown report).
 
-    python benchmarks/run_all.py [--quick] [--out benchmarks/RESULTS.md]
+    python benchmarks/run_all.py [--quick] [--out benchmarks/RESULTS.md] [--only linear.py ...]
 
 Each benchmark script (`linear.py`, `refine.py`, `cameras.py`, …: every `benchmarks/*.py`
 with a `main`, except this one and the helpers) runs in its own process and its printed table
@@ -119,6 +119,9 @@ def main(argv=None):
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--quick", action="store_true", help="small rig counts (smoke run)")
     parser.add_argument("--out", type=pathlib.Path, default=HERE / "RESULTS.md")
+    parser.add_argument("--only", nargs="+", metavar="SCRIPT", default=None,
+                        help="run only these scripts (e.g. linear.py refine.py); the report "
+                        "names the ones left out")  # fmt: skip
     args = parser.parse_args(argv)
     # Every core a JAX device, here and (inherited) in every benchmark's process, unless
     # XLA_FLAGS is set: the batches spread over the devices.
@@ -128,6 +131,13 @@ def main(argv=None):
     load = os.getloadavg()[0] if hasattr(os, "getloadavg") else float("nan")
     stamp = datetime.datetime.now(datetime.timezone.utc).strftime("%Y-%m-%d %H:%M UTC")
     scripts = sorted(p for p in HERE.glob("*.py") if p.name not in SKIP)
+    left_out = []
+    if args.only is not None:
+        unknown = set(args.only) - {p.name for p in scripts}
+        if unknown:
+            parser.error(f"no such benchmark script: {', '.join(sorted(unknown))}")
+        left_out = [p.name for p in scripts if p.name not in args.only]
+        scripts = [p for p in scripts if p.name in args.only]
     sections, summary = [], []
     for path in scripts:
         print(f"running {path.name} ...", flush=True)
@@ -171,7 +181,13 @@ def main(argv=None):
         ", listed per script below. Throughputs are medians over repeated timed calls, compile "
         "excluded. Every ratio compares figures measured in the same run, except the paper's, "
         "quoted for context only. Figures on a shared machine vary by tens of per cent between "
-        "runs.\n"
+        "runs."
+        + (
+            f" Not run this time (`--only`): {', '.join(f'`{n}`' for n in left_out)}."
+            if left_out
+            else ""
+        )  # fmt: skip
+        + "\n"
     )
     summary_table = (
         "## Summary\n\njaxcal against the NumPy, SciPy and OpenCV references, measured side by "

@@ -38,6 +38,11 @@ _ALIGN = np.cos(np.deg2rad(25.0))  # an edge's gradient within 25° of the ellip
 # Largest systematic residual (running median, RMS) of an outline under `small_radius`, px:
 # 0.02-0.08 on the generated small balls, 0.08-0.4 on texture and brick corners.
 SMALL_BIAS_PX = 0.15
+# Largest spread (px) of a small outline accepted with less than `small_coverage` of it
+# supported: on the generated balls of 10–17 px cut by the border, occluders or neighbours
+# (50–70 % supported) 0.02–0.07; on texture and JPEG outlines of that size and support
+# 0.09–0.40.
+SMALL_PARTIAL_SPREAD_PX = 0.08
 # Hough circles are tried `proposals` at a time per radius band and accumulator; while such a
 # round adds at least `CROWD_YIELD` spheres (a crowd), the next round is tried too, up to
 # `CROWD_ROUNDS` rounds.
@@ -667,8 +672,12 @@ def _verified_outline(grads, e, threshold, params):
         ok = (coverage >= params["min_coverage"] and noise <= params["max_spread_px"]
               and bias <= max(params["max_bias_px"], 0.0025 * np.sqrt(e[2] * e[3])))  # fmt: skip
         if e[3] < params["small_radius"]:
-            # Small outlines are easily made of texture or brick corners: stricter limits.
-            ok = ok and (coverage >= params["small_coverage"]
+            # Small outlines are easily made of texture or brick corners: stricter limits. A
+            # smooth arc (spread under `SMALL_PARTIAL_SPREAD_PX`) needs only `min_coverage`:
+            # a small ball cut by the border, an occluder or a neighbour.
+            partial = noise <= SMALL_PARTIAL_SPREAD_PX
+            least = params["min_coverage"] if partial else params["small_coverage"]
+            ok = ok and (coverage >= least
                          and noise <= params["small_spread_px"]
                          and bias <= SMALL_BIAS_PX)  # fmt: skip
         return ok, inlier, coverage, bias
@@ -1065,7 +1074,9 @@ def detect_spheres(
       the MJPG frames of a rendered 50 px ball, 0.39 px on a real 200 px ball).
     - `small_radius`, `small_coverage`, `small_spread_px`: outlines whose semi-minor axis is
       under `small_radius` px (default 17) must have at least `small_coverage` (default 0.7)
-      of the outline supported, a spread under `small_spread_px` (default 0.15) and a
+      of the outline supported (`min_coverage` where their spread is under 0.08 px,
+      `SMALL_PARTIAL_SPREAD_PX`: a smooth arc of a partly hidden ball), a spread under
+      `small_spread_px` (default 0.15) and a
       systematic residual under 0.15 px (`SMALL_BIAS_PX`): small circles are easily made of
       texture or brick corners (on those: coverage 0.5–0.66, spread 0.05–0.38, systematic
       residual 0.08–0.39; on the generated balls of radius 10–15: coverage ≥ 0.71, spread
