@@ -230,7 +230,9 @@ def test_real_photos(real):
     rms = _kabsch_rms(centres, lidar)
     print(f"real photos: rigid RMS {100 * rms:.2f} cm, detection {np.mean(times):.2f} s CPU/photo")
     assert rms <= 0.08  # measured 0.072; a crude pipeline gets 0.065
-    assert np.mean(times) < 3.0  # measured about 0.8 s CPU per 1280 × 1024 photo
+    # Measured 2.6–2.8 s of CPU (OpenCV's two threads; 1.5–1.7 s wall) per 1280 × 1024 photo on
+    # the 2-core CI machine, 3.15 s with the machine loaded: a 2× slowdown fails.
+    assert np.mean(times) < 6.0
 
 
 def test_real_photos_per_camera_pose(real):
