@@ -1,6 +1,7 @@
 """Sphere outlines in photographs: proposals, robust ellipse fits, sub-pixel silhouette edges.
 
-NumPy and OpenCV, not jitted: one image at a time, about 0.6 s of CPU for 1280 × 1024.
+NumPy and OpenCV, not jitted: one image at a time, 1.5–1.7 s wall (2.6–2.8 s of CPU on two
+OpenCV threads) for a 1280 × 1024 photo of one ball on the 2-core machine the tests run on.
 
 1. **Gradients**: each colour channel is smoothed by a Gaussian of `sigma` pixels and
    differentiated (Scharr); a point's edge strength along a direction `n` is
