@@ -411,9 +411,7 @@ def outline_mode_rows(y, data: RefineData, layout: Layout, r=None):
         def rows(fit, points, weight):
             x = (points - fit.centroid[None]) * fit.scale
             _, jac_e = sampson_residuals(fit.ellipse, x[:, 0], x[:, 1])
-            modes = outline_modes(points, weight)  # zero where unused
-            # Jₑᵀ u as sums of elementwise products (faster than a matrix product under vmap).
-            jtu = jnp.stack([jnp.stack([jnp.sum(c * u) for u in modes]) for c in jac_e.T])
+            jtu = jac_e.T @ outline_modes(points, weight).T  # (5, 5 modes); modes 0 where unused
             return forward_substitution(fit.sqrt_info.T, jtu)
 
         mode_rows = jax.vmap(rows)(data.fits, data.points, data.weight)
