@@ -164,8 +164,10 @@ def profile_path(rigs, refine, repeats, rates):
     good = usable.reshape(n, m)
     check = use & usable[..., None]
     if refine:
-        data = run("ellipse statistics (geometric fits, 3 GN steps)", v(prepare),
-                   flat, weight, good, q.reshape(n, m, 3), K, jnp.zeros((n, 2)))  # fmt: skip
+        flat_moments = jax.tree.map(lambda x: x.reshape(n, m, *x.shape[3:]), moments)
+        data = run("ellipse statistics (3 GN steps from the direct fits)", v(prepare),
+                   flat, weight, good, q.reshape(n, m, 3), K, jnp.zeros((n, 2)),
+                   flat_moments, conics.reshape(n, m, 3, 3))  # fmt: skip
         steps = np.asarray(jax.jit(v(lm))(data)[2])
         note = f"steps: mean {steps.mean():.2f}, max {steps.max()}"
         sol = run("Levenberg–Marquardt solve", v(lm), data,
@@ -177,8 +179,8 @@ def profile_path(rigs, refine, repeats, rates):
         ssr = data.fits.ssr_px.reshape(ssr_model.shape)  # the refinement's fits, reused
     else:
         _, ssr_model = run("residuals under the calibration (Sampson)", v(rms), q, pts, check, K)
-        ssr = run("quality reference: per-image ellipse fits (1 GN)",
-                  v(per_image_ellipse_ssr), pts, check)  # fmt: skip
+        ssr = run("quality reference: 1 GN step from the direct fits",
+                  v(per_image_ellipse_ssr), pts, check, moments, conics)  # fmt: skip
     count = jnp.sum(check, axis=-1).astype(pts.dtype)
     run("quality excess", v(fit_excess), ssr_model, ssr, count)
 

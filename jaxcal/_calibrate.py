@@ -127,7 +127,8 @@ def calibrate_rig(
     Arguments as for `calibrate`; `mask` is required. `ssr_ellipse`: where the caller has
     them, every sphere image's SSR (pixels²) against its own geometric ellipse fit on the
     valid points (`EllipseFit.ssr_px`), the quality check's reference; None: the
-    refinement's own fits with `refine`, else fitted here (one Gauss–Newton step).
+    refinement's own fits with `refine`, else fitted here (one Gauss–Newton step from the
+    direct fits).
     Returns a `Calibration` whose `status` is an int array.
     """
     dtype = points.dtype
@@ -179,7 +180,11 @@ def calibrate_rig(
             dist_ok = dist_ok & undistorted_ok
         if refine:
             layout = Layout.make(constraints, pp is not None, fixed_K, distortion)
-            data = prepare(flat_points, weight, flat_good, q.reshape(m, 3), K, dist)
+            flat_moments = jax.tree.map(lambda x: x.reshape(m, *x.shape[2:]), moments)
+            data = prepare(
+                flat_points, weight, flat_good, q.reshape(m, 3), K, dist,
+                flat_moments, conics.reshape(m, 3, 3),
+            )  # fmt: skip
             profiled = (
                 distortion
                 and not fixed_K
@@ -233,7 +238,8 @@ def calibrate_rig(
     # The quality check: every used sphere image against its own ellipse fit.
     count = jnp.sum(use & good[..., None], axis=-1).astype(dtype)
     if ssr_ellipse is None:
-        ssr_ellipse = per_image_ellipse_ssr(pts, use & good[..., None])
+        # One Gauss–Newton step from the direct fits the linear path has (`jaxcal._quality`).
+        ssr_ellipse = per_image_ellipse_ssr(pts, use & good[..., None], moments, conics)
     # Checked on every result whose values are returned (UNDETERMINED too: a contour that no
     # sphere explains often makes the focal length look undetermined; POOR_FIT names it).
     checked = good & ((rig_status == Status.OK) | (rig_status == Status.UNDETERMINED))

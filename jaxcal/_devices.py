@@ -147,7 +147,7 @@ def map_rigs(
             lambda x, lo=lo, device=device: _block(x, lo, lo + per_device, device), per_rig
         )
         common = shared if device is None else jax.device_put(shared, device)
-        chunks = [jax.tree.map(lambda x, i=i: x[i : i + size], block) for i in starts]
+        chunks = _split(block, size, len(starts))
         inputs.append((chunks, common))
     # Every chunk of a stage is dispatched before any of the next (a later stage waiting on
     # its input would hold one of the device's workers).
@@ -183,7 +183,30 @@ def map_rigs(
 
 
 def _concatenated(parts):
-    return parts[0] if len(parts) == 1 else jax.tree.map(lambda *xs: jnp.concatenate(xs), *parts)
+    return parts[0] if len(parts) == 1 else _joined(parts)
+
+
+# Cutting a block into chunks and joining the chunks' results are each one program: eager
+# slices and concatenations cost a dispatch per leaf and chunk (measured: 7.4 and 1.8 ms for
+# 16 chunks of 64 rigs, against 4.2 and 0.5 ms as programs; the linear path's whole batch
+# takes ~100 ms).
+
+
+@functools.partial(jax.jit, static_argnames=("size", "count"))
+def _split(tree, size: int, count: int):
+    """The first `count` chunks of `size` rigs of every leaf of `tree`, in order."""
+    if count == 1 and all(x.shape[0] == size for x in jax.tree.leaves(tree)):
+        return [tree]
+    return [
+        jax.tree.map(lambda x, i=i: jax.lax.slice_in_dim(x, i * size, (i + 1) * size), tree)
+        for i in range(count)
+    ]
+
+
+@jax.jit
+def _joined(parts):
+    """The chunks' results `parts` (a list of pytrees) joined along the rig axis."""
+    return jax.tree.map(lambda *xs: jnp.concatenate(xs), *parts)
 
 
 @functools.partial(jax.jit, static_argnames=("fn", "options"))

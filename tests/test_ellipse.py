@@ -12,7 +12,10 @@ import numpy as np
 import pytest
 
 from jaxcal.geometry.ellipse import (
+    contour_moments,
     ellipse_from_matrix,
+    fit_conic_from_moments,
+    fit_ellipse_from_direct,
     fit_ellipse_geometric,
     matrix_from_ellipse,
     sampson_residuals,
@@ -124,6 +127,29 @@ def test_fit_ignores_masked_padding():
     np.testing.assert_allclose(to_pixel_parameters(fit), truth, rtol=1e-10)
     assert float(fit.count) == 60
     assert bool(jnp.all(jnp.isfinite(fit.sqrt_info)))
+
+
+def test_fit_from_the_direct_fit_is_the_same_fit():
+    """Given the contour's moments and direct fit (as `prepare_sphere_images` has them), the
+    geometric fit is the one from the points alone, to the bit, padding and noise included."""
+    pts, _ = explicit_ellipse(60)
+    noisy = pts + 0.5 * np.random.default_rng(4).standard_normal(pts.shape)
+    padded = jnp.asarray(np.concatenate([noisy, np.full((20, 2), np.nan)]))
+    mask = jnp.arange(80) < 60
+
+    @jax.jit
+    def both(points, mask):
+        moments = contour_moments(jnp.where(mask[:, None], points, 0.0), mask)
+        conic = fit_conic_from_moments(moments)
+        return (
+            fit_ellipse_geometric(points, mask, steps=1),
+            fit_ellipse_from_direct(points, mask, moments, conic, steps=1),
+        )
+
+    alone, given = both(padded, mask)
+    for a, b in zip(jax.tree.leaves(alone), jax.tree.leaves(given), strict=True):
+        np.testing.assert_array_equal(np.asarray(a), np.asarray(b))
+    assert float(alone.ssr_px) > 0
 
 
 def test_fit_exact_on_an_arc():

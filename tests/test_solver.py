@@ -10,7 +10,12 @@ import pytest
 import scipy.optimize
 from optimistix._search import FunctionInfo
 
-from jaxcal.refine.solver import ArrowCholesky, LevenbergMarquardt, RoundingAwareTrustRegion
+from jaxcal.refine.solver import (
+    ArrowCholesky,
+    LevenbergMarquardt,
+    RoundingAwareTrustRegion,
+    coloured_jacobian,
+)
 
 
 def arrow_problem(rng, g, b, m, rows_per_block, global_rows=0):
@@ -71,6 +76,38 @@ def test_arrow_cholesky_damped_operator():
                           ArrowCholesky(n_global=3))
     expected = np.linalg.solve(A.T @ A + lam * np.eye(A.shape[1]), A.T @ y)
     np.testing.assert_allclose(np.asarray(sol.value), expected, rtol=0, atol=1e-12)
+
+
+def row_blocks_of(A, g, b):
+    """The block each row of an `arrow_problem` matrix touches (−1: the globals only)."""
+    touched = np.abs(A[:, g:]).reshape(len(A), -1, b).sum(-1) > 0
+    return tuple(np.where(touched.any(1), touched.argmax(1), -1).tolist())
+
+
+@pytest.mark.parametrize("damping", [0.0, 0.3])
+def test_arrow_cholesky_from_coloured_products(damping):
+    """Told which block each row touches, the solver takes the Jacobian from g + b products of
+    a matrix-free operator (LM's damped [J; √λ I] included) and solves as the dense lstsq."""
+    rng = np.random.default_rng(11)
+    g, b, m = 4, 3, 7
+    A, y = arrow_problem(rng, g, b, m, 5, global_rows=3)
+    a = jnp.asarray(A)
+    n = A.shape[1]
+    struct = jax.ShapeDtypeStruct((n,), a.dtype)
+    solver = ArrowCholesky(n_global=g, block=b, row_blocks=row_blocks_of(A, g, b))
+    if damping:
+        operator = lx.FunctionLinearOperator(lambda x: (a @ x, np.sqrt(damping) * x), struct)
+        vector = (jnp.asarray(y), jnp.zeros(n))
+        expected = np.linalg.solve(A.T @ A + damping * np.eye(n), A.T @ y)
+    else:
+        operator = lx.FunctionLinearOperator(lambda x: a @ x, struct)
+        vector = jnp.asarray(y)
+        expected = np.linalg.lstsq(A, y, rcond=None)[0]
+    sol = lx.linear_solve(operator, vector, solver)
+    np.testing.assert_allclose(np.asarray(sol.value), expected, rtol=0,
+                               atol=1e-11 * np.abs(expected).max())  # fmt: skip
+    with pytest.raises(ValueError, match="row_blocks has 3 rows"):
+        ArrowCholesky(n_global=g, block=b, row_blocks=(0, 1, 2)).init(operator, {})
 
 
 # --- a small bundle-like problem ---------------------------------------------------------
@@ -144,6 +181,32 @@ def test_levenberg_marquardt_vmaps():
     assert bool(jnp.all(ok_plain))
     assert int(jnp.sum(steps)) <= int(jnp.sum(steps_plain))
     np.testing.assert_allclose(np.asarray(y), np.asarray(y_plain), rtol=0, atol=1e-7)
+
+
+MODEL_ROWS = tuple(np.repeat(np.arange(5), T.size).tolist())  # row m·J + j: block m
+
+
+def test_coloured_jacobian_is_jacfwd():
+    y = TRUTH + 0.1
+    obs = model(TRUTH)
+    fn = lambda y: residual_fn(y, obs)  # noqa: E731
+    np.testing.assert_array_equal(
+        np.asarray(coloured_jacobian(fn, y, N_GLOBAL, MODEL_ROWS)), np.asarray(jax.jacfwd(fn)(y))
+    )
+
+
+def test_levenberg_marquardt_with_coloured_jacobian_takes_the_same_steps():
+    """With `row_blocks` (the Jacobian from 2 + 3 products instead of 17) LM takes the same
+    steps to the same solution."""
+    obs = model(TRUTH)[None] + 0.01 * jax.random.normal(jax.random.PRNGKey(2), (8, 60))
+    runs = []
+    for rows in (None, MODEL_ROWS):
+        solver = LevenbergMarquardt(rtol=1e-8, atol=1e-10, n_global=N_GLOBAL, row_blocks=rows)
+        runs.append(jax.jit(jax.vmap(lambda o, s=solver: _solve(s, TRUTH + 0.05, o)))(obs))
+    (y, ok, steps), (y_c, ok_c, steps_c) = runs
+    assert bool(jnp.all(ok)) and bool(jnp.all(ok_c))
+    np.testing.assert_array_equal(np.asarray(steps_c), np.asarray(steps))
+    np.testing.assert_allclose(np.asarray(y_c), np.asarray(y), rtol=0, atol=1e-12)
 
 
 def test_terminates_at_the_optimum():

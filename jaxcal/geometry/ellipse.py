@@ -120,7 +120,20 @@ def fit_ellipse_geometric(
     """
     valid = jnp.ones(points.shape[:1], bool) if mask is None else mask
     moments = contour_moments(points, valid)
-    conic = fit_conic_from_moments(moments)
+    return fit_ellipse_from_direct(points, valid, moments, fit_conic_from_moments(moments), steps)
+
+
+def fit_ellipse_from_direct(
+    points: Float[Array, "N 2"],
+    mask: Bool[Array, " N"],
+    moments: "ContourMoments",
+    conic: Float[Array, "3 3"],
+    steps: int = 3,
+) -> EllipseFit:
+    """`fit_ellipse_geometric` from the contour's moments and direct fit where the caller has
+    them (`contour_moments(points, mask)`, `fit_conic_from_moments` of those): the same fit
+    without their passes over the points."""
+    valid = mask
     scale = hartley_scale(moments)
     h_inv = _frame_inverse(moments.centroid, scale)
     e = ellipse_from_matrix(h_inv.T @ conic @ h_inv)

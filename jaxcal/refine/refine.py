@@ -22,6 +22,7 @@ from typing import NamedTuple
 import jax
 import jax.numpy as jnp
 import lineax as lx
+import numpy as np
 import optimistix as optx
 from jax.custom_derivatives import SymbolicZero
 from jaxtyping import Array, Bool, Float
@@ -39,13 +40,14 @@ from ..geometry.ellipse import (
     EllipseFit,
     ellipse_from_matrix,
     fit_conic,
+    fit_ellipse_from_direct,
     fit_ellipse_geometric,
     fit_frame_inverse,
     sampson_residuals,
 )
 from ..geometry.sphere import cone_from_conic, cone_matrix, inverse_intrinsics
 from .outline import outline_covariance, outline_modes
-from .solver import ArrowCholesky, LevenbergMarquardt
+from .solver import ArrowCholesky, LevenbergMarquardt, coloured_jacobian
 
 UNDETERMINED_RELATIVE_STD = 0.05
 """A focal length whose relative standard deviation exceeds this is reported UNDETERMINED."""
@@ -321,9 +323,15 @@ class Refinement(NamedTuple):
     offsets beyond the point noise; 0 when not estimated."""
 
 
-def prepare(points, weight, usable, q0, K0, dist0) -> RefineData:
-    """Ellipse statistics of every sphere image (vmapped) for `refine`."""
-    fits = jax.vmap(fit_ellipse_geometric)(points, weight > 0)
+def prepare(points, weight, usable, q0, K0, dist0, moments=None, conics=None) -> RefineData:
+    """Ellipse statistics of every sphere image (vmapped) for `refine`: `(M, N, 2)` points,
+    `(M, N)` weights, `(M,)` usable, the start. With `moments` and `conics` (`(M,)` leading
+    axes: the used points' `ContourMoments` and direct fits, as `prepare_sphere_images` has
+    them) the fits start from those, without two more passes over the points."""
+    if moments is None or conics is None:
+        fits = jax.vmap(fit_ellipse_geometric)(points, weight > 0)
+    else:
+        fits = jax.vmap(fit_ellipse_from_direct)(points, weight > 0, moments, conics)
     # An absent or rejected image's fit may be NaN, and 0 × NaN spoils the residuals: a finite,
     # information-free placeholder (scale 1, zero information) instead.
     fits = jax.tree_util.tree_map(
@@ -358,12 +366,28 @@ def residuals(y, data: RefineData, layout: Layout):
     return jnp.concatenate([(usable[:, None] * r).reshape(-1), pin.reshape(-1)])
 
 
+def residual_blocks(data: RefineData, layout: Layout) -> tuple[int, ...]:
+    """The sphere each row of `residuals` depends on (besides the camera): its image's rows,
+    then its three pins (`solver.ArrowCholesky.row_blocks`)."""
+    m, n = data.points.shape[:2]
+    per_image = n if layout.per_point else 5
+    rows = np.concatenate([np.repeat(np.arange(m), per_image), np.repeat(np.arange(m), 3)])
+    return tuple(rows.tolist())
+
+
 def camera_covariance(y, data: RefineData, layout: Layout) -> Float[Array, "n n"]:
     """`(JᵀJ)⁻¹` of the estimated `PARAMETER_NAMES` with every sphere free (the inverse Schur
     complement of the arrow-shaped normal equations), for unit pixel noise."""
     if not layout.size:
         return jnp.zeros((0, 0), data.K0.dtype)
-    return _camera_covariance(jax.jacfwd(residuals)(y, data, layout), data, layout)
+    return _camera_covariance(residual_jacobian(y, data, layout), data, layout)
+
+
+def residual_jacobian(y, data: RefineData, layout: Layout) -> Float[Array, "R n"]:
+    """`jax.jacfwd(residuals)(y, data, layout)`, from `layout.size + 3` products rather than
+    one per parameter (`solver.coloured_jacobian`: each row depends on one sphere)."""
+    fn = lambda y: residuals(y, data, layout)  # noqa: E731
+    return coloured_jacobian(fn, y, layout.size, residual_blocks(data, layout))
 
 
 def _camera_covariance(jac, data: RefineData, layout: Layout, *, internal: bool = False):
@@ -485,7 +509,12 @@ def solve(data: RefineData, layout: Layout, *, max_steps: int, rtol: float, atol
     y0 = jnp.zeros(layout.size + 3 * n_spheres, data.K0.dtype)
     # float32 cannot meet float64 tolerances: no tighter than 1000 ulp.
     floor = 1000 * float(jnp.finfo(data.K0.dtype).eps)
-    solver = LevenbergMarquardt(rtol=max(rtol, floor), atol=max(atol, floor), n_global=layout.size)
+    solver = LevenbergMarquardt(
+        rtol=max(rtol, floor),
+        atol=max(atol, floor),
+        n_global=layout.size,
+        row_blocks=residual_blocks(data, layout),
+    )
     return optx.least_squares(
         fn, solver, y0, max_steps=max_steps, throw=False, adjoint=optx.ImplicitAdjoint()
     )
@@ -505,7 +534,7 @@ def finish(y, result, steps, data: RefineData, layout: Layout, *, outline: bool 
     dof = jnp.maximum(n_points - layout.size - 3 * used, 1.0)
     sigma2 = ssr / dof
     if layout.size:
-        jac = jax.jacfwd(residuals)(y, data, layout)
+        jac = residual_jacobian(y, data, layout)
         cov_p = _camera_covariance(jac, data, layout, internal=True)
         g = named_jacobian(data.K0, layout)
         cov = sigma2 * (g @ cov_p @ g.T)

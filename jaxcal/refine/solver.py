@@ -21,6 +21,7 @@ import equinox as eqx
 import jax
 import jax.numpy as jnp
 import lineax as lx
+import numpy as np
 import optimistix as optx
 from jaxtyping import Array
 
@@ -41,35 +42,73 @@ class ArrowCholesky(lx.AbstractLinearSolver):
 
     n_global: int = eqx.field(static=True)
     block: int = eqx.field(static=True, default=3)
+    row_blocks: tuple[int, ...] | None = eqx.field(static=True, default=None)
+    """The block each residual row depends on (−1: the globals only), where known: then the
+    Jacobian comes from `g + b` products of the operator with coloured tangents (the globals
+    one by one, then parameter k of every block at once) rather than `g + bM` (Curtis, Powell
+    and Reid's column grouping). A damping block appended by Levenberg–Marquardt (one row per
+    parameter) is recognised. None: the operator is materialised whole."""
 
     def init(self, operator, options):
         del options
         in_struct = operator.in_structure()
         if not (isinstance(in_struct, jax.ShapeDtypeStruct) and len(in_struct.shape) == 1):
             raise ValueError("ArrowCholesky needs a flat vector of parameters")
-        matrix = operator.as_matrix()
         g, b = self.n_global, self.block
-        n = matrix.shape[1]
-        m_blocks = (n - g) // b
-        a_g = matrix[:, :g]
-        a_s = matrix[:, g:].reshape(matrix.shape[0], m_blocks, b)
+        m_blocks = (in_struct.shape[0] - g) // b
+        if self.row_blocks is None:
+            matrix = operator.as_matrix()
+            a_g = matrix[:, :g]
+            a_s = matrix[:, g:].reshape(matrix.shape[0], m_blocks, b)
+            members = None
+            v = jnp.einsum("rma,rmb->mab", a_s, a_s)
+            w = jnp.einsum("rg,rmb->mgb", a_g, a_s)
+        else:
+            a_g, a_s, members = self._coloured(operator, m_blocks)
+            # Every row holds one block's columns: the blocks' sums by a 0/1 matrix product.
+            v = (members @ (a_s[:, :, None] * a_s[:, None, :]).reshape(-1, b * b))
+            v = v.reshape(m_blocks, b, b)
+            outer_gs = (a_g[:, :, None] * a_s[:, None, :]).reshape(a_g.shape[0], g * b)
+            w = (members @ outer_gs).reshape(m_blocks, g, b)
         u = a_g.T @ a_g
-        w = jnp.einsum("rg,rmb->mgb", a_g, a_s)
-        v = jnp.einsum("rma,rmb->mab", a_s, a_s)
         v_chol = jax.vmap(cholesky_unrolled)(v)
         # V⁻¹ Wᵀ for every block, then the Schur complement.
         # (M, g, b): row k of block m is V_m⁻¹ applied to column k of W_mᵀ, i.e. (W V⁻¹)_m.
         v_inv_wt = jax.vmap(lambda lo, wm: jax.vmap(lambda c: cho_solve(lo, c))(wm))(v_chol, w)
         schur = u - jnp.einsum("mgb,mhb->gh", w, v_inv_wt)
-        return matrix, w, v_chol, v_inv_wt, schur
+        return (a_g, a_s, members), w, v_chol, v_inv_wt, schur
+
+    def _coloured(self, operator, m_blocks):
+        """`(A_g (R, g), A_s, members)` from `g + b` products: with `row_blocks`, `A_s (R, b)`
+        holds each row's own block's columns and `members (M, R)` says which rows are whose."""
+        g, b = self.n_global, self.block
+        n = g + b * m_blocks
+        dtype = operator.in_structure().dtype
+        # The operator is linear: its JVP at zero is itself, and unlike a vmapped call this
+        # leaves the (closure-converted) function's own argument unbatched (as `refine.joint`).
+        zero = jnp.zeros(n, dtype)
+        products = jax.vmap(lambda t: jax.jvp(operator.mv, (zero,), (t,))[1])(
+            jnp.asarray(coloured_tangents(g, b, m_blocks), dtype)
+        )
+        columns = jnp.concatenate(
+            [leaf.reshape(g + b, -1) for leaf in jax.tree_util.tree_leaves(products)], axis=1
+        ).T  # (R, g + b)
+        rows = np.asarray(self.row_blocks)
+        if columns.shape[0] == rows.size + n:  # Levenberg–Marquardt's damping rows √λ I
+            rows = np.concatenate([rows, -np.ones(g, int), np.repeat(np.arange(m_blocks), b)])
+        members = jnp.asarray(block_members(rows, m_blocks, columns.shape[0]), dtype)
+        return columns[:, :g], columns[:, g:], members
 
     def compute(self, state, vector, options: dict[str, Any]):
         del options
-        matrix, w, v_chol, v_inv_wt, schur = state
+        (a_g, a_s, members), w, v_chol, v_inv_wt, schur = state
         flat = jnp.concatenate([leaf.reshape(-1) for leaf in jax.tree_util.tree_leaves(vector)])
-        rhs = matrix.T @ flat
         g, b = self.n_global, self.block
-        rhs_g, rhs_s = rhs[:g], rhs[g:].reshape(-1, b)
+        rhs_g = a_g.T @ flat
+        if members is None:
+            rhs_s = jnp.einsum("rmb,r->mb", a_s, flat)
+        else:
+            rhs_s = members @ (a_s * flat[:, None])
         v_inv_rhs = jax.vmap(cho_solve)(v_chol, rhs_s)
         x_g = self.schur_solve(schur, rhs_g - jnp.einsum("mgb,mb->g", w, v_inv_rhs))
         x_s = v_inv_rhs - jnp.einsum("mgb,g->mb", v_inv_wt, x_g)
@@ -88,6 +127,39 @@ class ArrowCholesky(lx.AbstractLinearSolver):
 
     def assume_full_rank(self):
         return True
+
+
+def coloured_tangents(n_global: int, block: int, n_blocks: int) -> np.ndarray:
+    """`(g + b, g + bM)` 0/1 tangents: each global parameter alone, then parameter `k` of
+    every block at once. Where every residual depends on the globals and one block at most,
+    the products with these give every column of the Jacobian."""
+    g, b = n_global, block
+    tangents = np.zeros((g + b, g + b * n_blocks))
+    tangents[:g, :g] = np.eye(g)
+    for k in range(b):
+        tangents[g + k, g + k :: b] = 1.0
+    return tangents
+
+
+def block_members(row_blocks, n_blocks: int, n_rows: int) -> np.ndarray:
+    """`(M, R)` 0/1: which rows depend on which block (`row_blocks`, −1 for none)."""
+    rows = np.asarray(row_blocks)
+    if rows.size != n_rows:
+        raise ValueError(f"row_blocks has {rows.size} rows, the residuals {n_rows}")
+    return (rows[None, :] == np.arange(n_blocks)[:, None]).astype(float)
+
+
+def coloured_jacobian(fn: Callable, y: Array, n_global: int, row_blocks, block: int = 3):
+    """The dense Jacobian `(R, n)` of `fn: (n,) → (R,)` at `y` from `g + b` Jacobian–vector
+    products (`coloured_tangents`) instead of `n`, for residuals whose rows depend on the
+    globals and the block `row_blocks[r]` only; the same values as `jax.jacfwd(fn)(y)`."""
+    m_blocks = (y.shape[0] - n_global) // block
+    _, linear = jax.linearize(fn, y)
+    tangents = jnp.asarray(coloured_tangents(n_global, block, m_blocks), y.dtype)
+    columns = jax.vmap(linear)(tangents).T  # (R, g + b)
+    members = jnp.asarray(block_members(row_blocks, m_blocks, columns.shape[0]), y.dtype)
+    spread = members.T[:, :, None] * columns[:, None, n_global:]  # (R, M, b)
+    return jnp.concatenate([columns[:, :n_global], spread.reshape(columns.shape[0], -1)], axis=1)
 
 
 NEGLIGIBLE_GAIN = 1e-10
@@ -149,6 +221,7 @@ class LevenbergMarquardt(optx.AbstractGaussNewton):
 
     - `rtol`, `atol`: Cauchy termination tolerances.
     - `n_global`: the number of leading global parameters (the rest are blocks of 3).
+    - `row_blocks`: the block of each residual (`ArrowCholesky.row_blocks`), where known.
     """
 
     rtol: float
@@ -158,11 +231,15 @@ class LevenbergMarquardt(optx.AbstractGaussNewton):
     search: RoundingAwareTrustRegion
     verbose: Callable[..., None]
 
-    def __init__(self, rtol: float, atol: float, n_global: int):
+    def __init__(
+        self, rtol: float, atol: float, n_global: int, row_blocks: tuple[int, ...] | None = None
+    ):
         self.rtol = rtol
         self.atol = atol
         self.norm = optx.max_norm
-        self.descent = optx.DampedNewtonDescent(linear_solver=ArrowCholesky(n_global=n_global))
+        self.descent = optx.DampedNewtonDescent(
+            linear_solver=ArrowCholesky(n_global=n_global, row_blocks=row_blocks)
+        )
         self.search = RoundingAwareTrustRegion()
         self.verbose = _quiet
 
