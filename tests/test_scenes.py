@@ -273,3 +273,21 @@ def test_low_contrast_small_balls_are_proposed():
     s = scenes.make_scene(393, "small")
     res = scenes.evaluate(s, jaxcal.detect_spheres(s.image))
     assert res["n_true"] == 18 and res["n_found"] >= 14 and res["n_false"] == 0, res
+
+
+def test_unlit_limb_against_a_brighter_background(monkeypatch):
+    """Six side-lit balls on a plain wall, two of them with their unlit limb darker than the
+    wall: the shading's terminator 3–7 px inside the silhouette is the stronger edge there,
+    and an outline along it put those centres 3.4 and 1.9 px off. Moved out to the silhouette
+    (`_limb_beyond_terminator`), every centre is within 0.1 px; without that step the two are
+    not."""
+    import jaxcal
+    from jaxcal.photos import detect
+
+    s = scenes.make_scene(74, scenes.STYLES[74 % len(scenes.STYLES)])
+    res = scenes.evaluate(s, jaxcal.detect_spheres(s.image))
+    assert res["n_true"] == res["n_found"] == 6 and res["n_false"] == 0, res
+    assert np.max(res["errors"][:, 0]) < 0.1, res["errors"]
+    monkeypatch.setattr(detect, "LIMB_RATIO", np.inf)
+    plain = scenes.evaluate(s, jaxcal.detect_spheres(s.image))
+    assert np.sum(plain["errors"][:, 0] > 1.0) == 2, plain["errors"]

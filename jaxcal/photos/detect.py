@@ -71,6 +71,12 @@ CHECK_COVERAGE_SHARE = 0.8
 # `_refine` gives up after its third iteration if under this share of `min_coverage` of the
 # normals hold kept points within `inlier_px` (most proposals on texture and bricks).
 EARLY_COVERAGE_SHARE = 0.8
+# A ball's unlit limb against a brighter background: on the normals of an arc, an edge of the
+# opposite polarity to the outline's, at least `LIMB_RATIO` of its strength, within
+# `LIMB_REACH` of the semi-minor axis (+ 2 px) outside it, is the silhouette and the outline's
+# edge the shading's terminator (`_limb_beyond_terminator`).
+LIMB_RATIO = 0.5
+LIMB_REACH = 0.3
 
 
 # --------------------------------------------------------------------------- ellipse helpers
@@ -697,6 +703,11 @@ def _verified_outline(grads, e, threshold, params):
         ok, inlier, coverage, bias = verified(e, pts, w, noise)
         if not ok:
             return None
+    limb = _limb_beyond_terminator(grads, e, pts, w, params)
+    if limb is not None:
+        checked = verified(*limb)
+        if checked[0] and _plausible(limb[0], params):
+            (e, pts, w, noise), (ok, inlier, coverage, bias) = limb, checked
     # Returned: the inliers within 4 × the spread (at least 0.3 px) of the ellipse, the
     # confident silhouette (the ends of arcs next to an occluder scatter more).
     close = np.abs(_sampson(_ellipse_to_conic(e), pts)) < max(0.3, 4.0 * noise)
@@ -759,6 +770,75 @@ def _profile_correct(grads, e, pts, w, params):
     if not _plausible(e, params):
         return None
     return e, pts, w, noise
+
+
+def _limb_beyond_terminator(grads, e, pts, w, params):
+    """The outline moved out to the silhouette on arcs where it follows the terminator of a
+    ball darker than its background: `(e, pts, w, noise)`, or None where nothing moves.
+
+    Lit from the side, a matte ball's shading falls along a ramp to its unlit limb, which can
+    be darker than the background; the ramp's end (the terminator) can then be a stronger
+    edge than the silhouette a few pixels outside it, and an ellipse through the lit side's
+    silhouette and the terminator is smooth (measured on the generated scenes: 3–7 px inside
+    over a quarter of the outline, centres 1–4 px off, systematic residual 0.04 px). Along
+    each normal the unsmoothed profile's derivative (all channels) at the outline gives the
+    edge's polarity; the strongest edge of the opposite polarity beyond 1.5 px and within
+    `LIMB_REACH` × the semi-minor axis + 2 px is a silhouette candidate if it is at least
+    `LIMB_RATIO` of the outline edge's strength. Candidates on arcs of consecutive normals
+    (`min_arc` points and 6 % of the outline) at distances within 1 px of their running
+    median move there, and the ellipse is refitted; the move is kept if the refitted outline
+    is larger and fits no worse (median residual under 1.2 × the old one + 0.03 px, the moved
+    arc's under twice + 0.1 px): the silhouette is the outermost contour. A cast shadow or a
+    texture edge beyond a true silhouette does not make a smooth arc on one ellipse with the
+    rest of the outline (on the generated scenes no centre got worse).
+    """
+    C = _ellipse_to_conic(e)
+    g = pts @ C[:2, :2].T + C[:2, 2]
+    nrm = g / np.linalg.norm(g, axis=1, keepdims=True)
+    nrm *= np.where(np.sum(nrm * (pts - e[:2]), axis=1) < 0, -1.0, 1.0)[:, None]  # outward
+    step = 0.5
+    reach = float(np.clip(LIMB_REACH * e[3], 3.0, 15.0)) + 2.0
+    offsets = np.arange(-3.0, reach + 1e-9, step)
+    values = grads.values(pts[:, None] + offsets[None, :, None] * nrm[:, None])  # (N, J, C)
+    slope = np.gradient(values, step, axis=1)
+    rows = np.arange(len(pts))
+    at = int(np.searchsorted(offsets, 0.0))
+    near = np.argmax(np.linalg.norm(slope[:, at - 2 : at + 3], axis=2), axis=1) + at - 2
+    edge = slope[rows, near]  # (N, C): the outline's edge, signed
+    strength = np.linalg.norm(edge, axis=1)
+    along = np.einsum("njc,nc->nj", slope, edge) / np.maximum(strength, 1e-12)[:, None]
+    opposite = np.where(offsets[None] >= 1.5, -along, -np.inf)
+    j = np.argmax(opposite, axis=1)
+    ok = (w > 0) & (opposite[rows, j] >= LIMB_RATIO * strength) & (j < len(offsets) - 1)
+    # The candidate's position by parabolic interpolation of the opposite edge's strength.
+    lo, mid, hi = (opposite[rows, np.clip(j + d, 0, len(offsets) - 1)] for d in (-1, 0, 1))
+    den = lo - 2 * mid + hi
+    usable = np.isfinite(lo) & np.isfinite(hi) & (den < 0)
+    shift = np.where(usable, 0.5 * (lo - hi) / np.where(usable, den, -1.0), 0.0)
+    dist = offsets[j] + np.clip(shift, -0.5, 0.5) * step
+    smooth = _rolling_median(np.where(ok, dist, np.nan), 7, nan=True)
+    ok &= np.abs(dist - smooth) < 1.0
+    min_run = max(params["min_arc"], int(0.06 * len(pts)))
+    arc = ok & ~_isolated(rows, len(pts), ok, min_run)
+    if arc.sum() < min_run:
+        return None
+    moved = pts.copy()
+    moved[arc] += dist[arc, None] * nrm[arc]
+    e_new = _fit_geometric(moved, e, (w > 0).astype(float), iters=4)
+    for _ in range(2):
+        r = _sampson(_ellipse_to_conic(e_new), moved)
+        w_new, _ = _local_weights(r, max(0.1, 1.4826 * _median(np.abs(r))))
+        e_new = _fit_geometric(moved, e_new, w_new * (w > 0), iters=4)
+    if not np.all(np.isfinite(e_new)) or min(e_new[2:4]) <= 0:
+        return None
+    r_old = np.abs(_sampson(C, pts))[w > 0]
+    r = _sampson(_ellipse_to_conic(e_new), moved)
+    fits = (_median(np.abs(r[w > 0])) <= 1.2 * _median(r_old) + 0.03
+            and _median(np.abs(r[arc])) <= 2.0 * _median(r_old) + 0.1)  # fmt: skip
+    if not fits or e_new[2] * e_new[3] <= e[2] * e[3]:
+        return None
+    w_new, noise = _local_weights(r, min(1.0, max(1.4826 * _median(np.abs(r[w > 0])), 0.1)))
+    return e_new, moved, w_new * (w > 0), noise
 
 
 def _ring_texture(grads, e, lo, hi):
