@@ -28,6 +28,10 @@ OpenCV threads) for a 1280 × 1024 photo of one ball on the 2-core machine the t
    renders). Along each normal a blurred step with a linear background on each side is fitted
    to the unsmoothed image; the points move by the running median of the difference and the
    ellipse is refitted.
+7. **Unlit limb**: where a ball darker than its background is lit from the side, the shading's
+   terminator can be a stronger edge than the silhouette just outside it; on arcs where an
+   edge of the opposite polarity lies outside the outline, the points move out to it, and the
+   refitted ellipse is kept if it fits as well and is larger (`_limb_beyond_terminator`).
 
 Pixels follow OpenCV: x right, y down, origin at the centre of the top-left pixel.
 """
