@@ -195,10 +195,14 @@ def _fit_geometric(pts, e0, weights=None, iters=8):
     for _ in range(iters):
         JtJ = J.T @ J + 1e-12 * np.eye(5)
         step = np.linalg.solve(JtJ + 1e-9 * np.diag(np.diag(JtJ)), -J.T @ r)
-        for _ in range(4):
+        for halving in range(4):
             p_new = p + step
             pd = p_new[2] > 0 and p_new[2] * p_new[4] > p_new[3] ** 2
-            r_new = _sampson_residuals(p_new, pts, sw, scale2) if pd else None
+            # The first trial carries its Jacobian (most steps are taken whole): the next
+            # iteration's, without evaluating the residuals a second time.
+            trial = (_sampson_residuals(p_new, pts, sw, scale2, jacobian=halving == 0)
+                     if pd else None)  # fmt: skip
+            r_new, J_new = trial if halving == 0 and pd else (trial, None)
             if pd and np.all(np.isfinite(r_new)) and r_new @ r_new <= r @ r:
                 break
             step = 0.5 * step
@@ -207,7 +211,10 @@ def _fit_geometric(pts, e0, weights=None, iters=8):
         p = p_new
         if np.max(np.abs(step[:2])) < 1e-5 and np.max(np.abs(step[2:])) < 1e-8:
             break
-        r, J = _sampson_residuals(p, pts, sw, scale2, jacobian=True)
+        if J_new is not None:
+            r, J = r_new, J_new
+        else:
+            r, J = _sampson_residuals(p, pts, sw, scale2, jacobian=True)
     A = np.array([[p[2], p[3]], [p[3], p[4]]]) / scale2
     b = -A @ p[:2]
     C = np.array([[A[0, 0], A[0, 1], b[0]], [A[1, 0], A[1, 1], b[1]],
