@@ -198,10 +198,11 @@ def test_fit_ellipse_recovers_conic():
 # --------------------------------------------------------------------------- the detector
 ACCEPTANCE_SEEDS = range(40)
 TARGETS = {"recall": 0.99, "precision": 0.99, "centre_median": 0.05, "centre_p95": 0.2}
-# What the detector reaches today on this set (measured recall 0.979, precision 0.995, centre
-# median 0.028, p95 0.190 px; the gaps: crowds, 22 of 25), with a small margin: the test
+# What the detector reaches today on this set (measured recall 0.973, 183 of 188, precision
+# 0.995, centre median 0.028, p95 0.190 px; 0.237 before outlines along a terminator moved out
+# to the unlit limb's silhouette; the gaps: crowds, 41 of 45), with a small margin: the test
 # asserts these until TARGETS are met.
-REACHED = {"recall": 0.96, "precision": 0.985, "centre_median": 0.05, "centre_p95": 0.25}
+REACHED = {"recall": 0.96, "precision": 0.985, "centre_median": 0.05, "centre_p95": 0.21}
 
 
 def acceptance_scene(i):
