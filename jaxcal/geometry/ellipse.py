@@ -133,13 +133,12 @@ def fit_ellipse_from_direct(
     """`fit_ellipse_geometric` from the contour's moments and direct fit where the caller has
     them (`contour_moments(points, mask)`, `fit_conic_from_moments` of those): the same fit
     without their passes over the points."""
-    valid = mask
     scale = hartley_scale(moments)
     h_inv = _frame_inverse(moments.centroid, scale)
     e = ellipse_from_matrix(h_inv.T @ conic @ h_inv)
-    weight = valid.astype(points.dtype)
-    x = jnp.where(valid, (points[:, 0] - moments.centroid[0]) * scale, 0.0)
-    y = jnp.where(valid, (points[:, 1] - moments.centroid[1]) * scale, 0.0)
+    weight = mask.astype(points.dtype)
+    x = jnp.where(mask, (points[:, 0] - moments.centroid[0]) * scale, 0.0)
+    y = jnp.where(mask, (points[:, 1] - moments.centroid[1]) * scale, 0.0)
 
     def residuals(e):
         r, jac = sampson_residuals(e, x, y)
