@@ -8,7 +8,10 @@ statistics, optimistix LM with arrow-structured steps; jitted, compile excluded,
 repeats), and of `scipy.optimize.least_squares(method="lm")` looped over the same rigs from the
 same linear starts, on the full per-point problem (1,800 Sampson residuals, K and 9 sphere
 centres) with a jitted JAX residual and Jacobian, with the ratio, and the accuracy of both
-against the truth (the data reduction must lose nothing).
+against the truth (the data reduction must lose nothing). Then the efficiency over all the
+rigs: each OK rig's error of fx, fy, u0, v0 in units of its own Cramér–Rao bound
+(`jaxcal.crlb` at the true rig), RMS over the rigs (1 at the bound; sampling error about
+1/√(2 n)), against the target.
 """
 
 import argparse
@@ -33,6 +36,11 @@ from jaxcal import synth  # noqa: E402
 
 sys.path.insert(0, str(pathlib.Path(__file__).parent))
 from _timing import median_seconds  # noqa: E402
+
+
+NOISE_PX = 0.5
+TARGET_RIGS_PER_S = 3000
+TARGET_EFFICIENCY = 1.1
 
 
 def per_point_residuals(y, points, K0, q0):
@@ -84,7 +92,7 @@ def main(argv=None):
     args = parser.parse_args(argv)
 
     keys = jax.random.split(jax.random.PRNGKey(0), args.rigs)
-    make = jax.jit(jax.vmap(lambda k: synth.random_rig(k, 3, 3, 200, noise_px=0.5)))
+    make = jax.jit(jax.vmap(lambda k: synth.random_rig(k, 3, 3, 200, noise_px=NOISE_PX)))
     rigs = jax.block_until_ready(make(keys))
 
     def run_jax():
@@ -127,6 +135,23 @@ def main(argv=None):
         print(f"  {name}: {row}")
     diff = np.abs(np.asarray(cals.K[:n_loop]) - k_scipy)[ok].max(axis=(1, 2))
     print(f"median max |K_jaxcal - K_scipy|: {np.median(diff):.3e} px")
+
+    bound = jax.jit(jax.vmap(lambda K, c: jaxcal.crlb(K, c, noise_px=NOISE_PX).std))
+    std = bound(rigs.K, rigs.centres)
+    ok_all = np.asarray(cals.status) == 0
+    err_all = np.asarray(cals.K) - np.asarray(rigs.K)
+    ratios = {}
+    for name, (i, j) in {"fx": (0, 0), "fy": (1, 1), "u0": (0, 2), "v0": (1, 2)}.items():
+        z = err_all[ok_all, i, j] / np.asarray(std[name])[ok_all]
+        ratios[name] = float(np.sqrt(np.mean(z**2)))
+    row = "  ".join(f"{k} {v:.3f}" for k, v in ratios.items())
+    print(f"RMSE / CRLB over the {int(ok_all.sum())} OK rigs: {row}")
+    worst = max(ratios.values())
+    print(
+        f"targets: >= {TARGET_RIGS_PER_S:,} rigs/s: {rate_jax:,.0f} "
+        f"({'met' if rate_jax >= TARGET_RIGS_PER_S else 'not met'}); RMSE/CRLB <= "
+        f"{TARGET_EFFICIENCY}: {worst:.3f} ({'met' if worst <= TARGET_EFFICIENCY else 'not met'})"
+    )
 
 
 if __name__ == "__main__":

@@ -209,6 +209,29 @@ def test_levenberg_marquardt_with_coloured_jacobian_takes_the_same_steps():
     np.testing.assert_allclose(np.asarray(y_c), np.asarray(y), rtol=0, atol=1e-12)
 
 
+def test_converged_step_ends_the_solve():
+    """A nearly undamped step proposed within the tolerance ends the solve, taken without
+    evaluating the residuals there: the same minimum (Gauss–Newton's error after the step is
+    far below the tolerance), at least one step fewer for every problem."""
+    obs = model(TRUTH)[None] + 0.01 * jax.random.normal(jax.random.PRNGKey(3), (16, 60))
+    # This problem's JᵀJ has diagonal entries of ~10 (20 rows of unit scale a block): damping
+    # under 1e-3 of that.
+    solver = LevenbergMarquardt(rtol=1e-8, atol=1e-10, n_global=N_GLOBAL, final_step_size=1e2)
+    plain = LevenbergMarquardt(rtol=1e-8, atol=1e-10, n_global=N_GLOBAL)
+    y, ok, steps = jax.jit(jax.vmap(lambda o: _solve(solver, TRUTH + 0.05, o)))(obs)
+    y_off, ok_off, steps_off = jax.jit(jax.vmap(lambda o: _solve(plain, TRUTH + 0.05, o)))(obs)
+    assert bool(jnp.all(ok)) and bool(jnp.all(ok_off))
+    steps, steps_off = np.asarray(steps), np.asarray(steps_off)
+    assert np.all(steps <= steps_off) and np.sum(steps < steps_off) >= 12, (steps, steps_off)
+    np.testing.assert_allclose(np.asarray(y), np.asarray(y_off), rtol=0, atol=1e-11)
+    # Zero residual: the step taken unevaluated lands on the truth (1e-12 measured; the
+    # tolerance is 1e-8).
+    y0 = TRUTH + jnp.asarray(np.random.default_rng(4).uniform(-0.05, 0.05, TRUTH.shape))
+    y_exact, ok_exact, _ = jax.jit(lambda a, o: _solve(solver, a, o))(y0, model(TRUTH))
+    assert bool(ok_exact)
+    np.testing.assert_allclose(np.asarray(y_exact), np.asarray(TRUTH), rtol=0, atol=1e-11)
+
+
 def test_terminates_at_the_optimum():
     """Started exactly at a minimum, LM stops within a few steps instead of running to
     max_steps: exactly zero residual, and non-zero residuals (scaled ×1000) at a minimum found

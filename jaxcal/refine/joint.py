@@ -33,7 +33,7 @@ from .refine import (
     point_residuals,
     statistics_residuals,
 )
-from .solver import ArrowCholesky, LevenbergMarquardt
+from .solver import MIN_FINAL_STEP_SIZE, ArrowCholesky, LevenbergMarquardt
 
 # --- the linear solver: arrow-shaped normal equations with a dense Schur complement ----------
 
@@ -185,7 +185,9 @@ def _arrow_solve(arrow, rhs, n_global: int):
 
 
 def _solver(rtol, atol, n_global, n_cameras, n_images, n_res, size):
-    lm = LevenbergMarquardt(rtol=rtol, atol=atol, n_global=n_global)
+    lm = LevenbergMarquardt(
+        rtol=rtol, atol=atol, n_global=n_global, final_step_size=MIN_FINAL_STEP_SIZE
+    )
     linear = _ImageBlocks(
         n_global=n_global, n_cameras=n_cameras, n_images=n_images, n_res=n_res, size=size
     )

@@ -47,7 +47,7 @@ from ..geometry.ellipse import (
 )
 from ..geometry.sphere import cone_from_conic, cone_matrix, inverse_intrinsics
 from .outline import outline_covariance, outline_modes
-from .solver import ArrowCholesky, LevenbergMarquardt, coloured_jacobian
+from .solver import MIN_FINAL_STEP_SIZE, ArrowCholesky, LevenbergMarquardt, coloured_jacobian
 
 UNDETERMINED_RELATIVE_STD = 0.05
 """A focal length whose relative standard deviation exceeds this is reported UNDETERMINED."""
@@ -514,6 +514,7 @@ def solve(data: RefineData, layout: Layout, *, max_steps: int, rtol: float, atol
         atol=max(atol, floor),
         n_global=layout.size,
         row_blocks=residual_blocks(data, layout),
+        final_step_size=MIN_FINAL_STEP_SIZE,
     )
     return optx.least_squares(
         fn, solver, y0, max_steps=max_steps, throw=False, adjoint=optx.ImplicitAdjoint()

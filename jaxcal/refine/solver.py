@@ -171,6 +171,12 @@ float64: 1e-12, a hundred times 64 eps). A reduction of 1e-10 of the loss moves 
 by ~1e-5 of their standard deviations."""
 
 
+MIN_FINAL_STEP_SIZE = 1.0
+"""The refinements' `final_step_size`: LM's damping `1 / step_size` at most 1 is negligible
+against their `JᵀJ` (residuals in pixels, parameters in focal and radius units: diagonal
+entries of 10⁵ and more), so a step proposed with it is nearly the Gauss–Newton step."""
+
+
 class RoundingAwareTrustRegion(optx.ClassicalTrustRegion):
     """optimistix's classical trust region, except that a step whose predicted reduction is at
     rounding level is accepted (and the step size kept).
@@ -222,6 +228,11 @@ class LevenbergMarquardt(optx.AbstractGaussNewton):
     - `rtol`, `atol`: Cauchy termination tolerances.
     - `n_global`: the number of leading global parameters (the rest are blocks of 3).
     - `row_blocks`: the block of each residual (`ArrowCholesky.row_blocks`), where known.
+    - `final_step_size`: where given, a step proposed from an accepted point with at least
+      this trust-region step size (damping `1 / step_size`, to be negligible against `JᵀJ`)
+      and within the tolerance ends the solve, taken without evaluating the residuals there
+      (`step`); after rejected steps the damping is larger, and a small step says nothing
+      about convergence. None: optimistix's termination alone.
     """
 
     rtol: float
@@ -230,12 +241,19 @@ class LevenbergMarquardt(optx.AbstractGaussNewton):
     descent: optx.DampedNewtonDescent
     search: RoundingAwareTrustRegion
     verbose: Callable[..., None]
+    final_step_size: float | None = eqx.field(static=True)
 
     def __init__(
-        self, rtol: float, atol: float, n_global: int, row_blocks: tuple[int, ...] | None = None
+        self,
+        rtol: float,
+        atol: float,
+        n_global: int,
+        row_blocks: tuple[int, ...] | None = None,
+        final_step_size: float | None = None,
     ):
         self.rtol = rtol
         self.atol = atol
+        self.final_step_size = final_step_size
         self.norm = optx.max_norm
         self.descent = optx.DampedNewtonDescent(
             linear_solver=ArrowCholesky(n_global=n_global, row_blocks=row_blocks)
@@ -257,9 +275,25 @@ class LevenbergMarquardt(optx.AbstractGaussNewton):
         as a rule) nothing changes.
         """
         new_y, new_state, aux = super().step(fn, y, args, options, state, tags)
+        small = self._within_tolerance(new_y, y)
+        done = new_state.terminate | (new_state.search_state.at_rounding & small)
+        if self.final_step_size is None:
+            return new_y, eqx.tree_at(lambda s: s.terminate, new_state, done), aux
+        # The step just proposed from an accepted point, nearly undamped and within the
+        # tolerance: the solve has converged, and the step is taken without evaluating the
+        # function there (it changes the parameters by less than the tolerance, and Gauss–
+        # Newton's error after it is of its square: zero-residual problems end exact).
+        proposed = new_state.y_eval
+        accepted = new_state.num_steps_since_acceptance == 0
+        undamped = new_state.search_state.step_size >= self.final_step_size
+        final = ~done & accepted & undamped & self._within_tolerance(proposed, new_y)
+        new_y = jax.tree_util.tree_map(lambda a, b: jnp.where(final, a, b), proposed, new_y)
+        new_state = eqx.tree_at(lambda s: s.terminate, new_state, done | final)
+        return new_y, new_state, aux
+
+    def _within_tolerance(self, new_y, y):
+        """Whether `new_y − y` is within `atol + rtol × |new_y|` (max norm)."""
         y_diff = jax.tree_util.tree_map(lambda a, b: a - b, new_y, y)
         scale = jax.tree_util.tree_map(lambda a: self.atol + self.rtol * jnp.abs(a), new_y)
         ratio = jax.tree_util.tree_map(lambda d, s: jnp.abs(d) / s, y_diff, scale)
-        small = self.norm(ratio) < 1
-        done = new_state.terminate | (new_state.search_state.at_rounding & small)
-        return new_y, eqx.tree_at(lambda s: s.terminate, new_state, done), aux
+        return self.norm(ratio) < 1
