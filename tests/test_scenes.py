@@ -292,3 +292,49 @@ def test_unlit_limb_against_a_brighter_background(monkeypatch):
     monkeypatch.setattr(detect, "LIMB_RATIO", np.inf)
     plain = scenes.evaluate(s, jaxcal.detect_spheres(s.image))
     assert np.sum(plain["errors"][:, 0] > 1.0) == 2, plain["errors"]
+
+
+def _ball_errors(s, outlines):
+    """Centre error (px) of every ball with ≥ 60 % of its outline visible, None where missed."""
+    res = scenes.evaluate(s, outlines)
+    matched = {j: k for k, j in res["matches"].items()}
+    errors = []
+    for j, b in enumerate(s.balls):
+        if b.visible_fraction >= scenes.MIN_VISIBLE:
+            e = res["ellipses"][matched[j]] if j in matched else None
+            errors.append(None if e is None else float(np.hypot(*(e[:2] - b.ellipse[:2]))))
+    return errors
+
+
+def test_small_ball_along_its_terminator(monkeypatch):
+    """One small side-lit ball (17 × 16 px) on a gradient wall whose unlit limb is darker than
+    the wall over a third of the outline: the sub-pixel outline follows the terminator there,
+    2 px inside, and its edge profiles are off the step, so it fails verification. Moved out to
+    the silhouette first (the fallback of `_verified_outline`), it passes, centre within
+    0.2 px (0.14 measured); without the unlit-limb step the ball is missed."""
+    import jaxcal
+    from jaxcal.photos import detect
+
+    s = scenes.make_scene(248, scenes.STYLES[248 % len(scenes.STYLES)])
+    (error,) = _ball_errors(s, jaxcal.detect_spheres(s.image))
+    assert error is not None and error < 0.2, error
+    monkeypatch.setattr(detect, "LIMB_RATIO", np.inf)
+    assert _ball_errors(s, jaxcal.detect_spheres(s.image)) == [None]
+
+
+def test_nearer_ball_wholly_in_front_of_another(monkeypatch):
+    """A crowd where a 16 px ball lies wholly inside the image of a 45 px ball behind it: an
+    outline inside another and under half its size is dropped as a highlight's or shading
+    edge unless it fits its ellipse like a silhouette (`ENCLOSED_BIAS_PX`,
+    `ENCLOSED_COMPLETE_BIAS_PX`); this one is found (centre within 0.05 px), and with that
+    exception off it is not."""
+    import jaxcal
+    from jaxcal.photos import detect
+
+    s = scenes.make_scene(392, scenes.STYLES[392 % len(scenes.STYLES)])
+    errors = _ball_errors(s, jaxcal.detect_spheres(s.image))
+    assert errors[12] is not None and errors[12] < 0.05, errors
+    monkeypatch.setattr(detect, "ENCLOSED_BIAS_PX", 0.0)
+    monkeypatch.setattr(detect, "ENCLOSED_COMPLETE_BIAS_PX", 0.0)
+    assert _ball_errors(s, jaxcal.detect_spheres(s.image))[12] is None
+

@@ -81,6 +81,15 @@ EARLY_COVERAGE_SHARE = 0.8
 # edge the shading's terminator (`_limb_beyond_terminator`).
 LIMB_RATIO = 0.5
 LIMB_REACH = 0.3
+# An outline wholly inside a larger one is a nearer sphere in front of it, not the edge of a
+# highlight or of the shading, if it fits its ellipse like a silhouette: a systematic residual
+# under `ENCLOSED_BIAS_PX`, or under `ENCLOSED_COMPLETE_BIAS_PX` with at least
+# `ENCLOSED_COVERAGE` of it supported. Measured on the generated crowds, such spheres: 0.03–0.05
+# px at coverage 0.59–1.0, 0.076 at 0.85; not silhouettes: 0.090 at 0.70 (an outline 2.3 px off
+# a partly hidden ball), 0.23 at 0.5 (a shading edge inside a ball of the demo photos).
+ENCLOSED_BIAS_PX = 0.06
+ENCLOSED_COMPLETE_BIAS_PX = 0.12
+ENCLOSED_COVERAGE = 0.8
 
 
 # --------------------------------------------------------------------------- ellipse helpers
@@ -653,8 +662,9 @@ def _fit_candidate(grads, circle, threshold, rng, params, settled=()):
     # straighter of the two (smaller systematic residual) is kept if it has the coverage.
     relaxed = dict(params, min_coverage=CHECK_COVERAGE_SHARE * params["min_coverage"])
     alt = _verified_outline(grads, np.array([cx, cy, r, r, 0.0]), threshold, relaxed)
-    if alt is None or alt.get("rejected") or _same_outline(alt, fit) or fit["bias"] <= alt["bias"]:
-        return fit
+    if (alt is None or alt.get("rejected") or _same_outline(alt, fit) or fit["bias"] <= alt["bias"]
+            or alt.get("fallback", False) > fit.get("fallback", False)):
+        return fit  # fmt: skip
     return alt if alt["coverage"] >= params["min_coverage"] else None
 
 
@@ -669,11 +679,34 @@ def _same_outline(a, b):
 def _verified_outline(grads, e, threshold, params):
     """From a start ellipse `e` near a sphere's silhouette to a verified outline (a dict of
     `ellipse`, `points`, `coverage`, `spread`, `bias`; `rejected` for a shadow or flat disc),
-    or None."""
+    or None.
+
+    Where the sub-pixel outline fails verification, it may follow a dark ball's terminator
+    over part of its limb (an ellipse through the terminator and the lit side's silhouette
+    is smaller than the ball, bends away from the outline, or its edge profiles are off
+    the step); the outline moved out to the silhouette where an unlit limb lies beyond
+    (`_limb_beyond_terminator`) is verified instead, marked `fallback`: it neither replaces
+    an outline of the same sphere verified directly nor keeps other proposals of it from
+    being tried (`detect_spheres`)."""
     out = _refine(grads, e, threshold, params)
     if out is None:
         return None
     e, pts, w, noise, n_normals, isolated = out
+    fit = _verified(grads, e, pts, w, noise, n_normals, isolated, params)
+    if fit is None:
+        limb = _limb_beyond_terminator(grads, e, pts, w, params)
+        if limb is not None:
+            fit = _verified(grads, *limb, n_normals, isolated, params)
+            if fit is not None:
+                fit["fallback"] = True  # second to any outline verified directly
+    return fit
+
+
+def _verified(grads, e, pts, w, noise, n_normals, isolated, params):
+    """`_verified_outline` of the sub-pixel outline `pts` `(N, 2)` (robust weights `w`, local
+    scatter `noise`, found on `n_normals` normals, `isolated` more points within `inlier_px`
+    on short arcs) fitted by `e`: verification, the edge-profile correction and the unlit
+    limb."""
     if not _plausible(e, params):
         return None
 
@@ -742,8 +775,11 @@ def _fit_proposal(grads, circle, threshold, seed, params, settled=()):
         fit = _fit_candidate(grads, circle, threshold, rng, params, settled)
         if fit is None or fit.get("rejected"):
             return fit if best is None else best
-        if best is None or fit["bias"] < best["bias"]:
-            best = fit
+        if best is None or (fit.get("fallback", False), fit["bias"]) < (
+            best.get("fallback", False),
+            best["bias"],
+        ):
+            best = fit  # the straightest, one verified directly first
         if best["bias"] <= RETRY_BIAS_PX or best["ellipse"][3] < params["small_radius"]:
             break  # small outlines are not drawn again: more draws pass more texture
     return best
@@ -1055,8 +1091,9 @@ def _drop_nested(found, rejected=()):
     farther one lies inside the farther one's ellipse but shares at most the two points
     where the outlines cross, so both stay. An outline inside another (four fifths of its points
     more than 1 px within its ellipse) and of less than half its size is the edge of a
-    highlight or of the shading within that sphere, and goes too (a sphere of less than half
-    the image size wholly in front of another is not found).
+    highlight or of the shading within that sphere, and goes too, unless it fits its ellipse
+    like a silhouette (`ENCLOSED_BIAS_PX`, `ENCLOSED_COMPLETE_BIAS_PX`): then it is a nearer
+    sphere in front of the other.
     """
 
     def nested(a, b):
@@ -1068,7 +1105,11 @@ def _drop_nested(found, rejected=()):
 
     def enclosed(a, b):
         d = _sampson(_ellipse_to_conic(b["ellipse"]), a["points"])
-        return size(a) < 0.5 * size(b) and np.mean(d < -1.0) >= 0.8
+        inside = size(a) < 0.5 * size(b) and np.mean(d < -1.0) >= 0.8
+        silhouette = a["bias"] <= ENCLOSED_BIAS_PX or (
+            a["bias"] <= ENCLOSED_COMPLETE_BIAS_PX and a["coverage"] >= ENCLOSED_COVERAGE
+        )
+        return inside and not silhouette
 
     found = [f for f in found
              if not any(nested(f, g) or nested(g, f) for g in rejected)]  # fmt: skip
@@ -1083,6 +1124,8 @@ def _drop_nested(found, rejected=()):
 
 def _replaces(new, old):
     """Whether verified outline `new` replaces `old` of the same sphere (`detect_spheres`)."""
+    if new.get("fallback", False) != old.get("fallback", False):
+        return old.get("fallback", False)  # one verified directly wins
     ratio = new["ellipse"][2] * new["ellipse"][3] / (old["ellipse"][2] * old["ellipse"][3])
     if ratio > 1.0:
         return new["bias"] <= max(2.0 * old["bias"], old["bias"] + 0.1)
@@ -1246,7 +1289,7 @@ def detect_spheres(
         if any(np.array_equal(circle, c) for c in tried):
             return False  # the same circle from both accumulators
         tried.append(circle)
-        settled = [f for f in found if f["bias"] < SETTLED_BIAS_PX
+        settled = [f for f in found if f["bias"] < SETTLED_BIAS_PX and not f.get("fallback")
                    and f["coverage"] >= params["min_coverage"] + MARGINAL_COVERAGE]  # fmt: skip
         if _is_found(circle, settled):
             return False  # a proposal of a sphere already found (and well fitted)
