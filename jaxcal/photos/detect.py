@@ -31,7 +31,8 @@ OpenCV threads) for a 1280 × 1024 photo of one ball on the 2-core machine the t
 7. **Unlit limb**: where a ball darker than its background is lit from the side, the shading's
    terminator can be a stronger edge than the silhouette just outside it; on arcs where an
    edge of the opposite polarity lies outside the outline, the points move out to it, and the
-   refitted ellipse is kept if it fits as well and is larger (`_limb_beyond_terminator`).
+   refitted ellipse is kept if it fits as well and is larger (`_limb_beyond_terminator`). An
+   outline that fails verification is moved out the same way and verified again.
 
 Pixels follow OpenCV: x right, y down, origin at the centre of the top-left pixel.
 """
