@@ -488,7 +488,9 @@ def refine(
     - `rtol`, `atol`: optimistix's Cauchy termination on the dimensionless parameters (focal
       units; 1e-7 is 1e-4 px at f = 1000, and the step before it was quadratically converged).
       Tighter tolerances reach rounding level, where LM rejects steps at random and a vmapped
-      batch runs until its unluckiest rig stops.
+      batch runs until its unluckiest rig stops. A nearly undamped step proposed within them
+      ends the solve, taken without evaluating it (`LevenbergMarquardt`'s `final_step_size`):
+      3.5 steps a rig on average instead of 5.2.
     - `outline`: whether to estimate the outlines' shared error and add its covariance
       (`jaxcal.refine.outline`); without it `cov` is the point-noise one.
 
