@@ -41,6 +41,7 @@ from _timing import median_seconds  # noqa: E402
 NOISE_PX = 0.5
 TARGET_RIGS_PER_S = 3000
 TARGET_EFFICIENCY = 1.1
+K_ENTRIES = {"fx": (0, 0), "fy": (1, 1), "u0": (0, 2), "v0": (1, 2)}
 
 
 def per_point_residuals(y, points, K0, q0):
@@ -130,7 +131,7 @@ def main(argv=None):
         f"status OK: {float(jnp.mean(cals.status == 0)):.3f}; RMS error over the {n_loop} "
         "loop rigs (px):"
     )
-    for name, (i, j) in {"fx": (0, 0), "fy": (1, 1), "u0": (0, 2), "v0": (1, 2)}.items():
+    for name, (i, j) in K_ENTRIES.items():
         row = "  ".join(f"{k} {np.sqrt(np.mean(e[ok, i, j] ** 2)):6.3f}" for k, e in err.items())
         print(f"  {name}: {row}")
     diff = np.abs(np.asarray(cals.K[:n_loop]) - k_scipy)[ok].max(axis=(1, 2))
@@ -141,7 +142,7 @@ def main(argv=None):
     ok_all = np.asarray(cals.status) == 0
     err_all = np.asarray(cals.K) - np.asarray(rigs.K)
     ratios = {}
-    for name, (i, j) in {"fx": (0, 0), "fy": (1, 1), "u0": (0, 2), "v0": (1, 2)}.items():
+    for name, (i, j) in K_ENTRIES.items():
         z = err_all[ok_all, i, j] / np.asarray(std[name])[ok_all]
         ratios[name] = float(np.sqrt(np.mean(z**2)))
     row = "  ".join(f"{k} {v:.3f}" for k, v in ratios.items())

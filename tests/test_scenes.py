@@ -337,4 +337,3 @@ def test_nearer_ball_wholly_in_front_of_another(monkeypatch):
     monkeypatch.setattr(detect, "ENCLOSED_BIAS_PX", 0.0)
     monkeypatch.setattr(detect, "ENCLOSED_COMPLETE_BIAS_PX", 0.0)
     assert _ball_errors(s, jaxcal.detect_spheres(s.image))[12] is None
-

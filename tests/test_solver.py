@@ -212,7 +212,8 @@ def test_levenberg_marquardt_with_coloured_jacobian_takes_the_same_steps():
 def test_converged_step_ends_the_solve():
     """A nearly undamped step proposed within the tolerance ends the solve, taken without
     evaluating the residuals there: the same minimum (Gauss–Newton's error after the step is
-    far below the tolerance), at least one step fewer for every problem."""
+    far below the tolerance), never more steps and one fewer for most problems (measured: 15
+    of 16; the other ends on the Cauchy test at the same step)."""
     obs = model(TRUTH)[None] + 0.01 * jax.random.normal(jax.random.PRNGKey(3), (16, 60))
     # This problem's JᵀJ has diagonal entries of ~10 (20 rows of unit scale a block): damping
     # under 1e-3 of that.

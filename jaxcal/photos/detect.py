@@ -664,7 +664,7 @@ def _fit_candidate(grads, circle, threshold, rng, params, settled=()):
     relaxed = dict(params, min_coverage=CHECK_COVERAGE_SHARE * params["min_coverage"])
     alt = _verified_outline(grads, np.array([cx, cy, r, r, 0.0]), threshold, relaxed)
     if (alt is None or alt.get("rejected") or _same_outline(alt, fit) or fit["bias"] <= alt["bias"]
-            or alt.get("fallback", False) > fit.get("fallback", False)):
+            or (_fallback(alt) and not _fallback(fit))):
         return fit  # fmt: skip
     return alt if alt["coverage"] >= params["min_coverage"] else None
 
@@ -701,6 +701,11 @@ def _verified_outline(grads, e, threshold, params):
             if fit is not None:
                 fit["fallback"] = True  # second to any outline verified directly
     return fit
+
+
+def _fallback(fit):
+    """Whether verified outline `fit` came from `_verified_outline`'s fallback."""
+    return fit.get("fallback", False)
 
 
 def _verified(grads, e, pts, w, noise, n_normals, isolated, params):
@@ -776,10 +781,7 @@ def _fit_proposal(grads, circle, threshold, seed, params, settled=()):
         fit = _fit_candidate(grads, circle, threshold, rng, params, settled)
         if fit is None or fit.get("rejected"):
             return fit if best is None else best
-        if best is None or (fit.get("fallback", False), fit["bias"]) < (
-            best.get("fallback", False),
-            best["bias"],
-        ):
+        if best is None or (_fallback(fit), fit["bias"]) < (_fallback(best), best["bias"]):
             best = fit  # the straightest, one verified directly first
         if best["bias"] <= RETRY_BIAS_PX or best["ellipse"][3] < params["small_radius"]:
             break  # small outlines are not drawn again: more draws pass more texture
@@ -1125,8 +1127,8 @@ def _drop_nested(found, rejected=()):
 
 def _replaces(new, old):
     """Whether verified outline `new` replaces `old` of the same sphere (`detect_spheres`)."""
-    if new.get("fallback", False) != old.get("fallback", False):
-        return old.get("fallback", False)  # one verified directly wins
+    if _fallback(new) != _fallback(old):
+        return _fallback(old)  # one verified directly wins
     ratio = new["ellipse"][2] * new["ellipse"][3] / (old["ellipse"][2] * old["ellipse"][3])
     if ratio > 1.0:
         return new["bias"] <= max(2.0 * old["bias"], old["bias"] + 0.1)
@@ -1290,7 +1292,7 @@ def detect_spheres(
         if any(np.array_equal(circle, c) for c in tried):
             return False  # the same circle from both accumulators
         tried.append(circle)
-        settled = [f for f in found if f["bias"] < SETTLED_BIAS_PX and not f.get("fallback")
+        settled = [f for f in found if f["bias"] < SETTLED_BIAS_PX and not _fallback(f)
                    and f["coverage"] >= params["min_coverage"] + MARGINAL_COVERAGE]  # fmt: skip
         if _is_found(circle, settled):
             return False  # a proposal of a sphere already found (and well fitted)
