@@ -1,4 +1,6 @@
 import gc
+import shutil
+import tempfile
 from pathlib import Path
 
 import jax
@@ -6,10 +8,29 @@ import pytest
 
 jax.config.update("jax_enable_x64", True)
 jax.config.update("jax_numpy_rank_promotion", "raise")
-# No persistent compilation cache: with several processes compiling at once (the xdist
-# workers, the notebooks' kernels, study subprocesses) reading and writing it crashed workers
-# inside JAX's cache code. Every process compiles for itself (XLA's compilation is
-# deterministic, so the programs are the same).
+
+
+def pytest_configure(config):
+    """A persistent compilation cache of this process's own (each xdist worker one), shared
+    with the notebooks' kernels it runs (tests/test_notebooks.py): the notebooks compile
+    many of the tests' programs and each other's (on one run, 550 of the kernels' 1,430 s of
+    compilation were programs another kernel had compiled). Only processes that never
+    compile at the same time share a cache: a worker waits while its kernel runs a notebook.
+    One cache for all workers (and the study tests' Dask workers) crashed workers inside
+    JAX's cache code, two processes compiling into it at once."""
+    cache = Path(tempfile.mkdtemp(prefix="jaxcal-compilation-cache-"))
+    config.stash[_CACHE] = cache
+    jax.config.update("jax_compilation_cache_dir", str(cache))
+    jax.config.update("jax_persistent_cache_min_compile_time_secs", 0.5)
+
+
+def pytest_unconfigure(config):
+    cache = config.stash.get(_CACHE, None)
+    if cache is not None:
+        shutil.rmtree(cache, ignore_errors=True)
+
+
+_CACHE = pytest.StashKey[Path]()
 
 # The slowest files first, so that the two xdist workers (`--dist loadgroup`, pyproject.toml)
 # finish together rather than one running a long file alone at the end. Each file is one xdist

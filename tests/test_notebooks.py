@@ -62,9 +62,13 @@ def kernel_env(tmp_path_factory):
     os.environ["PYTHONPATH"] = os.pathsep.join(
         [str(ROOT), *filter(None, [saved.get("PYTHONPATH")])]
     )
-    # The tests' persistent compilation cache, where there is one (tests/conftest.py).
+    # This worker's persistent compilation cache (tests/conftest.py): the worker waits while
+    # a kernel runs, and a kernel while a command it started runs.
     if jax.config.jax_compilation_cache_dir:
-        os.environ.setdefault("JAX_COMPILATION_CACHE_DIR", jax.config.jax_compilation_cache_dir)
+        os.environ["JAX_COMPILATION_CACHE_DIR"] = jax.config.jax_compilation_cache_dir
+        os.environ["JAX_PERSISTENT_CACHE_MIN_COMPILE_TIME_SECS"] = str(
+            jax.config.jax_persistent_cache_min_compile_time_secs
+        )
     # One device for the kernels and the commands they run (`jaxcal` would make one a core),
     # as for the workers whose cache they share.
     os.environ.setdefault("XLA_FLAGS", "--xla_force_host_platform_device_count=1")

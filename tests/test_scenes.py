@@ -322,6 +322,23 @@ def test_small_ball_along_its_terminator(monkeypatch):
     assert _ball_errors(s, jaxcal.detect_spheres(s.image)) == [None]
 
 
+def test_wide_unlit_crescent_of_a_faint_limb(monkeypatch):
+    """A glossy 87 × 77 px ball lit from one side on a dark plain wall: its unlit limb is 5 grey
+    levels under the wall, a weak edge (under half the terminator's ramp) up to 8 px outside
+    the terminator. The outline is moved out to the silhouette (centre within 0.2 px, 0.09
+    measured); with the limb's edge required at half the ramp's strength (`LIMB_RATIO` 0.5)
+    it stays on the terminator, 4 px off."""
+    import jaxcal
+    from jaxcal.photos import detect
+
+    s = scenes.make_scene(444, scenes.STYLES[444 % len(scenes.STYLES)])
+    errors = _ball_errors(s, jaxcal.detect_spheres(s.image))
+    assert errors[1] is not None and errors[1] < 0.2, errors
+    monkeypatch.setattr(detect, "LIMB_RATIO", 0.5)
+    errors = _ball_errors(s, jaxcal.detect_spheres(s.image))
+    assert errors[1] is not None and errors[1] > 2.0, errors
+
+
 def test_nearer_ball_wholly_in_front_of_another(monkeypatch):
     """A crowd where a 16 px ball lies wholly inside the image of a 45 px ball behind it: an
     outline inside another and under half its size is dropped as a highlight's or shading

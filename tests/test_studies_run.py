@@ -51,13 +51,6 @@ constraints = ["zero_skew"]
 PLAN = _compute.make_plan(load_config(CONFIG))
 
 
-def subprocess_env() -> dict:
-    """The environment of the study's subprocesses and Dask workers: the tests' compilation
-    cache where there is one (they compile the same programs either way)."""
-    cache = jax.config.jax_compilation_cache_dir
-    return {"JAX_COMPILATION_CACHE_DIR": cache} if cache else {}
-
-
 def arrays(store) -> dict[str, np.ndarray]:
     root = zarr.open_group(store, mode="r")
     return {name: np.asarray(arr[...]) for name, arr in root.arrays()}
@@ -152,8 +145,7 @@ def test_resume_after_sigkill(reference, tmp_path):
     store, config = tmp_path / "study.zarr", tmp_path / "study.toml"
     config.write_text(TOML)
     cmd = [sys.executable, "-m", "jaxcal.cli", "study", str(config), "--out", str(store)]
-    env = {**os.environ, **subprocess_env()}
-    proc = subprocess.Popen([*cmd, "--quiet"], env=env, stdout=subprocess.DEVNULL)
+    proc = subprocess.Popen([*cmd, "--quiet"], stdout=subprocess.DEVNULL)
     try:
         wait_for_a_chunk(store, lambda: proc.poll() is None)
         proc.send_signal(signal.SIGKILL)
@@ -164,7 +156,7 @@ def test_resume_after_sigkill(reference, tmp_path):
     assert 1 <= done.sum() < PLAN.n_chunks, done
     finished = {str(c) for c in np.flatnonzero(done)}
     before = chunk_files(store)
-    res = subprocess.run(cmd, env=env, capture_output=True, text=True, timeout=600)
+    res = subprocess.run(cmd, capture_output=True, text=True, timeout=600)
     assert res.returncode == 0, res.stderr
     assert "noise_px = 0.5:" in res.stdout and "noise_px = 1.0:" in res.stdout
     after = chunk_files(store)
@@ -285,8 +277,6 @@ def test_missing_extra_is_named(monkeypatch, tmp_path):
 def test_dask_cluster_losing_a_worker(reference, tmp_path, monkeypatch):
     distributed = pytest.importorskip("dask.distributed")
     ref_store, ref_summary = reference
-    for name, value in subprocess_env().items():
-        monkeypatch.setenv(name, value)
     store = tmp_path / "study.zarr"
     with (
         distributed.LocalCluster(

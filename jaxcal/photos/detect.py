@@ -79,9 +79,13 @@ EARLY_COVERAGE_SHARE = 0.8
 # A ball's unlit limb against a brighter background: on the normals of an arc, an edge of the
 # opposite polarity to the outline's, at least `LIMB_RATIO` of its strength, within
 # `LIMB_REACH` of the semi-minor axis (+ 2 px) outside it, is the silhouette and the outline's
-# edge the shading's terminator (`_limb_beyond_terminator`).
-LIMB_RATIO = 0.5
-LIMB_REACH = 0.3
+# edge the shading's terminator (`_limb_beyond_terminator`). Measured on 250 generated scenes:
+# an unlit limb 5 grey levels under its background against a terminator's ramp of 6–8 levels a
+# pixel (0.3–0.5 of it, with the noise) and unlit crescents 8 px wide on a 22 px ball; at 0.5
+# and 0.3 six outlines stayed on the terminator (centres 1–4 px off) and two balls were missed,
+# at 0.25 and 0.5 none of them, no centre more than 0.12 px worse.
+LIMB_RATIO = 0.25
+LIMB_REACH = 0.5
 # An outline wholly inside a larger one is a nearer sphere in front of it, not the edge of a
 # highlight or of the shading, if it fits its ellipse like a silhouette: a systematic residual
 # under `ENCLOSED_BIAS_PX`, or under `ENCLOSED_COMPLETE_BIAS_PX` with at least
