@@ -836,8 +836,10 @@ def _limb_beyond_terminator(grads, e, pts, w, params):
     silhouette and the terminator is smooth (measured on the generated scenes: 3–7 px inside
     over a quarter of the outline, centres 1–4 px off, systematic residual 0.04 px). Along
     each normal the unsmoothed profile's derivative (all channels) at the outline gives the
-    edge's polarity; the strongest edge of the opposite polarity beyond 1.5 px and within
-    `LIMB_REACH` × the semi-minor axis + 2 px is a silhouette candidate if it is at least
+    edge's polarity; the strongest edge of the opposite polarity (its whole strength over the
+    channels: the limb's step toward the wall need not run along the ramp's colour) beyond
+    1.5 px and within `LIMB_REACH` × the semi-minor axis + 2 px is a silhouette candidate if
+    it is at least
     `LIMB_RATIO` of the outline edge's strength. Candidates on arcs of consecutive normals
     (`min_arc` points and 6 % of the outline) at distances within 1 px of their running
     median move there, and the ellipse is refitted; the move is kept if the refitted outline
@@ -861,13 +863,17 @@ def _limb_beyond_terminator(grads, e, pts, w, params):
     edge = slope[rows, near]  # (N, C): the outline's edge, signed
     strength = np.linalg.norm(edge, axis=1)
     along = np.einsum("njc,nc->nj", slope, edge) / np.maximum(strength, 1e-12)[:, None]
-    opposite = np.where(offsets[None] >= 1.5, -along, -np.inf)
+    # An edge of the opposite polarity (its slope against the outline edge's over the
+    # channels) counts with its whole strength: the unlit limb meets a wall of another colour
+    # than the lit side's ramp runs along (a pink ball's ramp is along pink, its dark limb's
+    # step toward a green wall is mostly along green). 0 where none: not a candidate.
+    opposite = np.where((offsets[None] >= 1.5) & (along < 0), np.linalg.norm(slope, axis=2), 0.0)
     j = np.argmax(opposite, axis=1)
     ok = (w > 0) & (opposite[rows, j] >= LIMB_RATIO * strength) & (j < len(offsets) - 1)
     # The candidate's position by parabolic interpolation of the opposite edge's strength.
     lo, mid, hi = (opposite[rows, np.clip(j + d, 0, len(offsets) - 1)] for d in (-1, 0, 1))
     den = lo - 2 * mid + hi
-    usable = np.isfinite(lo) & np.isfinite(hi) & (den < 0)
+    usable = (lo > 0) & (hi > 0) & (den < 0)  # both neighbours candidates
     shift = np.where(usable, 0.5 * (lo - hi) / np.where(usable, den, -1.0), 0.0)
     dist = offsets[j] + np.clip(shift, -0.5, 0.5) * step
     smooth = _rolling_median(np.where(ok, dist, np.nan), 7, nan=True)
