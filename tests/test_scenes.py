@@ -339,6 +339,19 @@ def test_wide_unlit_crescent_of_a_faint_limb(monkeypatch):
     assert errors[1] is not None and errors[1] > 2.0, errors
 
 
+def test_unlit_limb_between_the_lit_side_and_the_wall():
+    """A side-lit 29 × 23 px ball on a dark plain wall whose unlit limb (~50 grey levels) is
+    darker than its lit side but brighter than the wall (~38): the terminator's ramp and the
+    silhouette's step have one polarity, 5 px apart. The silhouette is found as a separate edge
+    of the same polarity beyond the ramp (the slope between them falls to near 0): centre
+    within 0.2 px (0.07 measured; 4.5 px off on the terminator without it)."""
+    import jaxcal
+
+    s = scenes.make_scene(456, scenes.STYLES[456 % len(scenes.STYLES)])
+    errors = _ball_errors(s, jaxcal.detect_spheres(s.image))
+    assert errors[1] is not None and errors[1] < 0.2, errors
+
+
 def test_nearer_ball_wholly_in_front_of_another(monkeypatch):
     """A crowd where a 16 px ball lies wholly inside the image of a 45 px ball behind it: an
     outline inside another and under half its size is dropped as a highlight's or shading

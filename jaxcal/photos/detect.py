@@ -30,7 +30,9 @@ OpenCV threads) for a 1280 × 1024 photo of one ball on the 2-core machine the t
    ellipse is refitted.
 7. **Unlit limb**: where a ball darker than its background is lit from the side, the shading's
    terminator can be a stronger edge than the silhouette just outside it; on arcs where an
-   edge of the opposite polarity lies outside the outline, the points move out to it, and the
+   edge of the opposite polarity (or a separate one of the same polarity: a limb between the
+   lit side's and the wall's brightness) lies outside the outline, the points move out to it,
+   and the
    refitted ellipse is kept if it fits as well and is larger (`_limb_beyond_terminator`). An
    outline that fails verification is moved out the same way and verified again.
 
@@ -76,8 +78,9 @@ CHECK_COVERAGE_SHARE = 0.8
 # `_refine` gives up after its third iteration if under this share of `min_coverage` of the
 # normals hold kept points within `inlier_px` (most proposals on texture and bricks).
 EARLY_COVERAGE_SHARE = 0.8
-# A ball's unlit limb against a brighter background: on the normals of an arc, an edge of the
-# opposite polarity to the outline's, at least `LIMB_RATIO` of its strength, within
+# A ball's unlit limb against another background: on the normals of an arc, an edge of the
+# opposite polarity to the outline's (or a separate one of the same), at least `LIMB_RATIO` of
+# its strength, within
 # `LIMB_REACH` of the semi-minor axis (+ 2 px) outside it, is the silhouette and the outline's
 # edge the shading's terminator (`_limb_beyond_terminator`). Measured on 250 generated scenes:
 # an unlit limb 5 grey levels under its background against a terminator's ramp of 6–8 levels a
@@ -837,9 +840,10 @@ def _limb_beyond_terminator(grads, e, pts, w, params):
     over a quarter of the outline, centres 1–4 px off, systematic residual 0.04 px). Along
     each normal the unsmoothed profile's derivative (all channels) at the outline gives the
     edge's polarity; the strongest edge of the opposite polarity (its whole strength over the
-    channels: the limb's step toward the wall need not run along the ramp's colour) beyond
-    1.5 px and within `LIMB_REACH` × the semi-minor axis + 2 px is a silhouette candidate if
-    it is at least
+    channels: the limb's step toward the wall need not run along the ramp's colour), or else
+    a separate edge of the same polarity (an unlit limb between the lit side's and the wall's
+    brightness), beyond 1.5 px and within `LIMB_REACH` × the semi-minor axis + 2 px is a
+    silhouette candidate if it is at least
     `LIMB_RATIO` of the outline edge's strength. Candidates on arcs of consecutive normals
     (`min_arc` points and 6 % of the outline) at distances within 1 px of their running
     median move there, and the ellipse is refitted; the move is kept if the refitted outline
@@ -866,9 +870,21 @@ def _limb_beyond_terminator(grads, e, pts, w, params):
     # An edge of the opposite polarity (its slope against the outline edge's over the
     # channels) counts with its whole strength: the unlit limb meets a wall of another colour
     # than the lit side's ramp runs along (a pink ball's ramp is along pink, its dark limb's
-    # step toward a green wall is mostly along green). 0 where none: not a candidate.
-    opposite = np.where((offsets[None] >= 1.5) & (along < 0), np.linalg.norm(slope, axis=2), 0.0)
-    j = np.argmax(opposite, axis=1)
+    # step toward a green wall is mostly along green). Where a normal has none strong enough,
+    # an edge of the same polarity counts if the slope between it and the outline falls under
+    # a third of it (a separate edge: an unlit limb darker than the lit side but brighter than
+    # the wall); second only, as in noise such a maximum lies on most normals. 0: not a
+    # candidate.
+    norm = np.linalg.norm(slope, axis=2)
+    beyond = offsets[None] >= 1.5
+    dip = np.minimum.accumulate(np.where(offsets[None] >= 0.0, norm, np.inf), axis=1)
+    dip = np.concatenate([np.full((len(pts), 1), np.inf), dip[:, :-1]], axis=1)  # before j
+    opposite = np.where(beyond & (along < 0), norm, 0.0)
+    same = np.where(beyond & (along >= 0) & (dip <= norm / 3.0), norm, 0.0)
+    j_opposite, j_same = np.argmax(opposite, axis=1), np.argmax(same, axis=1)
+    first = opposite[rows, j_opposite] >= LIMB_RATIO * strength
+    j = np.where(first, j_opposite, j_same)
+    opposite = np.where(first[:, None], opposite, same)
     ok = (w > 0) & (opposite[rows, j] >= LIMB_RATIO * strength) & (j < len(offsets) - 1)
     # The candidate's position by parabolic interpolation of the opposite edge's strength.
     lo, mid, hi = (opposite[rows, np.clip(j + d, 0, len(offsets) - 1)] for d in (-1, 0, 1))
