@@ -9,6 +9,8 @@ import pytest
 jax.config.update("jax_enable_x64", True)
 jax.config.update("jax_numpy_rank_promotion", "raise")
 
+_CACHE = pytest.StashKey[Path]()
+
 
 def pytest_configure(config):
     """A persistent compilation cache of this process's own (each xdist worker one), shared
@@ -28,9 +30,6 @@ def pytest_unconfigure(config):
     cache = config.stash.get(_CACHE, None)
     if cache is not None:
         shutil.rmtree(cache, ignore_errors=True)
-
-
-_CACHE = pytest.StashKey[Path]()
 
 # The slowest files first, so that the two xdist workers (`--dist loadgroup`, pyproject.toml)
 # finish together rather than one running a long file alone at the end. Each file is one xdist

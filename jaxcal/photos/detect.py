@@ -32,8 +32,8 @@ OpenCV threads) for a 1280 × 1024 photo of one ball on the 2-core machine the t
    terminator can be a stronger edge than the silhouette just outside it; on arcs where an
    edge of the opposite polarity (or a separate one of the same polarity: a limb between the
    lit side's and the wall's brightness) lies outside the outline, the points move out to it,
-   and the
-   refitted ellipse is kept if it fits as well and is larger (`_limb_beyond_terminator`). An
+   and the refitted ellipse is kept if it fits as well and is larger
+   (`_limb_beyond_terminator`). An
    outline that fails verification is moved out the same way and verified again.
 
 Pixels follow OpenCV: x right, y down, origin at the centre of the top-left pixel.
@@ -80,13 +80,13 @@ CHECK_COVERAGE_SHARE = 0.8
 EARLY_COVERAGE_SHARE = 0.8
 # A ball's unlit limb against another background: on the normals of an arc, an edge of the
 # opposite polarity to the outline's (or a separate one of the same), at least `LIMB_RATIO` of
-# its strength, within
-# `LIMB_REACH` of the semi-minor axis (+ 2 px) outside it, is the silhouette and the outline's
-# edge the shading's terminator (`_limb_beyond_terminator`). Measured on 250 generated scenes:
-# an unlit limb 5 grey levels under its background against a terminator's ramp of 6–8 levels a
-# pixel (0.3–0.5 of it, with the noise) and unlit crescents 8 px wide on a 22 px ball; at 0.5
-# and 0.3 six outlines stayed on the terminator (centres 1–4 px off) and two balls were missed,
-# at 0.25 and 0.5 none of them, no centre more than 0.12 px worse.
+# its strength, within `LIMB_REACH` of the semi-minor axis (+ 2 px) outside it, is the
+# silhouette and the outline's edge the shading's terminator (`_limb_beyond_terminator`).
+# Measured on the 500 generated scenes of benchmarks/detect.py: unlit limbs 5 grey levels under
+# their background against a terminator's ramp of 6–8 levels a pixel (0.3–0.5 of it, with the
+# noise), unlit crescents 8 px wide on a 22 px ball; at 0.5 and 0.3 seven outlines stayed on the
+# terminator (centres 1–4 px off) and five balls were missed, at 0.25 and 0.5 none of them, no
+# centre more than 0.15 px worse.
 LIMB_RATIO = 0.25
 LIMB_REACH = 0.5
 # An outline wholly inside a larger one is a nearer sphere in front of it, not the edge of a
@@ -843,11 +843,10 @@ def _limb_beyond_terminator(grads, e, pts, w, params):
     channels: the limb's step toward the wall need not run along the ramp's colour), or else
     a separate edge of the same polarity (an unlit limb between the lit side's and the wall's
     brightness), beyond 1.5 px and within `LIMB_REACH` × the semi-minor axis + 2 px is a
-    silhouette candidate if it is at least
-    `LIMB_RATIO` of the outline edge's strength. Candidates on arcs of consecutive normals
-    (`min_arc` points and 6 % of the outline) at distances within 1 px of their running
-    median move there, and the ellipse is refitted; the move is kept if the refitted outline
-    is larger and fits no worse (median residual under 1.2 × the old one + 0.03 px, the moved
+    silhouette candidate if it is at least `LIMB_RATIO` of the outline edge's strength.
+    Candidates on arcs of consecutive normals (`min_arc` points and 6 % of the outline) at
+    distances within 1 px of their running median move there, and the ellipse is refitted;
+    the move is kept if the refitted outline is larger and fits no worse (median residual under 1.2 × the old one + 0.03 px, the moved
     arc's under twice + 0.1 px): the silhouette is the outermost contour. A cast shadow or a
     texture edge beyond a true silhouette does not make a smooth arc on one ellipse with the
     rest of the outline (on the generated scenes no centre got worse).
