@@ -400,10 +400,34 @@ def _ransac(cands, valid, weight, rng, threshold, n_trials):
     if not np.any(good):
         return None, 0
     C = C[good]
-    d = np.abs(_sampson(C[:, None, None], cands[None]))  # (T, M, P)
-    score = np.where((d < threshold) & valid, weight, 0.0).max(axis=2)  # (T, M)
+    score = _ransac_scores(C, cands, np.where(valid, weight, 0.0), threshold)  # (T, M)
     best = int(np.argmax(score.sum(axis=1)))
     return C[best], int((score[best] > 0).sum())
+
+
+def _ransac_scores(C, cands, weight, threshold, block=64):
+    """Support of each conic `C` `(T, 3, 3)` on each normal: the largest `weight` `(M, P)`
+    of the normal's candidates `cands` `(M, P, 2)` within Sampson distance `threshold` (px) of
+    the conic, 0 if none. Returns `(T, M)`.
+
+    The Sampson test `|v| / (2 |g|) < threshold` (`v = xᵀ C x`, `g` the first two entries of
+    `C x`) is evaluated squared, with `C x` as one matrix product, in blocks of `block`
+    conics that stay in cache; the candidates lie candidate-major so that the largest over a
+    normal's candidates is taken across contiguous rows."""
+    m, p = weight.shape
+    x = np.moveaxis(cands, 1, 0).reshape(-1, 2)  # (P M, 2)
+    xh = np.c_[x, np.ones(len(x))]
+    w = np.moveaxis(weight, 1, 0).reshape(-1)
+    t4 = 4.0 * threshold * threshold
+    score = np.empty((len(C), m))
+    for start in range(0, len(C), block):
+        Cb = C[start : start + block]
+        g = (Cb.reshape(-1, 3) @ xh.T).reshape(len(Cb), 3, -1)  # C x: (B, 3, P M)
+        gx, gy = g[:, 0], g[:, 1]
+        v = x[:, 0] * gx + x[:, 1] * gy + g[:, 2]
+        near = v * v < t4 * (gx * gx + gy * gy)
+        score[start : start + block] = np.where(near, w, 0.0).reshape(len(Cb), p, m).max(axis=1)
+    return score
 
 
 def _tukey(r, scale):
