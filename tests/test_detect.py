@@ -344,13 +344,13 @@ def test_ellipse_fit_helpers_against_numpy_and_finite_differences():
     scale2 = 48.0**2
     M = D._ellipse_to_conic(e)[:2, :2] * scale2
     p = np.array([e[0] + 0.4, e[1] - 0.3, M[0, 0] * 1.02, M[0, 1] + 0.01, M[1, 1] * 0.98])
-    _, J = D._sampson_residuals(p, pts, sw, scale2, jacobian=True)
+    _, J = D._sampson_residuals(p, pts.T, sw, scale2, jacobian=True)
     for k in range(5):
         h = 1e-6 * max(abs(p[k]), 1e-2)
         dp = h * np.eye(5)[k]
-        fd = (D._sampson_residuals(p + dp, pts, sw, scale2)
-              - D._sampson_residuals(p - dp, pts, sw, scale2)) / (2 * h)  # fmt: skip
-        assert np.max(np.abs(fd - J[:, k])) < 1e-6 * np.max(np.abs(J[:, k])), k
+        fd = (D._sampson_residuals(p + dp, pts.T, sw, scale2)
+              - D._sampson_residuals(p - dp, pts.T, sw, scale2)) / (2 * h)  # fmt: skip
+        assert np.max(np.abs(fd - J[k])) < 1e-6 * np.max(np.abs(J[k])), k
 
     def reference(C):  # the eigh form the closed one replaces
         A = C[:2, :2]

@@ -166,17 +166,17 @@ def _sampson(C, pts):
     return val / (2 * np.sqrt(gx * gx + gy * gy) + 1e-300)
 
 
-def _sampson_residuals(p, pts, sw, scale2, jacobian=False):
-    """Weighted Sampson distances `sw · d` `(N,)` (px) of points `pts` `(N, 2)` to the ellipse
+def _sampson_residuals(p, xy, sw, scale2, jacobian=False):
+    """Weighted Sampson distances `sw · d` `(N,)` (px) of points `xy` `(2, N)` to the ellipse
     `p = (cx, cy, M00, M01, M11)`: `(x − c)ᵀ A (x − c) = 1`, `A = M / scale2`; with
-    `jacobian`, also their derivatives `(N, 5)` in `p`.
+    `jacobian`, also their derivatives `(5, N)` in `p`.
 
     With `u = x − c`, `g = A u` (half the conic's gradient) and `v = uᵀ A u − 1`,
     `d = v / s`, `s = 2 |g|`, so `∂d = ∂v / s − v ∂s / s²` and `∂s = 2 (gx ∂gx + gy ∂gy) / |g|`;
     per parameter `(∂v, ∂gx, ∂gy)`: cx `(−2 gx, −a, −b)`, cy `(−2 gy, −b, −c)`, M00
     `(ux², ux, 0) / scale2`, M01 `(2 ux uy, uy, ux) / scale2`, M11 `(uy², 0, uy) / scale2`
     (`a, b, c` the entries of `A`)."""
-    ux, uy = pts[:, 0] - p[0], pts[:, 1] - p[1]
+    ux, uy = xy[0] - p[0], xy[1] - p[1]
     a, b, c = p[2] / scale2, p[3] / scale2, p[4] / scale2
     gx, gy = a * ux + b * uy, b * ux + c * uy
     v = ux * gx + uy * gy - 1
@@ -187,51 +187,61 @@ def _sampson_residuals(p, pts, sw, scale2, jacobian=False):
         return r
     q = sw * v / (s * s) * 2 / (norm + 1e-300)  # multiplies (gx ∂gx + gy ∂gy)
     t = sw / s  # multiplies ∂v
-    J = np.empty((len(ux), 5))
-    J[:, 0] = t * (-2 * gx) + q * (gx * a + gy * b)
-    J[:, 1] = t * (-2 * gy) + q * (gx * b + gy * c)
-    J[:, 2] = (t * ux * ux - q * gx * ux) / scale2
-    J[:, 3] = (t * 2 * ux * uy - q * (gx * uy + gy * ux)) / scale2
-    J[:, 4] = (t * uy * uy - q * gy * uy) / scale2
+    qx, qy, tux = q * gx, q * gy, t * ux
+    J = np.empty((5, len(ux)))  # rows: contiguous for JJᵀ
+    J[0] = -2 * t * gx + (qx * a + qy * b)
+    J[1] = -2 * t * gy + (qx * b + qy * c)
+    J[2] = (tux * ux - qx * ux) / scale2
+    J[3] = (2 * tux * uy - (qx * uy + qy * ux)) / scale2
+    J[4] = (t * uy * uy - qy * uy) / scale2
     return r, J
 
 
+_DIAGONAL = np.arange(5), np.arange(5)
+
+
 def _fit_geometric(pts, e0, weights=None, iters=8):
-    """Ellipse `(cx, cy, a, b, θ)` minimising `Σ w d²` (d: Sampson distance), Gauss–Newton with
-    step halving, from `e0`.
+    """Ellipse `(cx, cy, a, b, θ)` minimising `Σ w d²` (d: Sampson distance) over points `pts`
+    `(N, 2)`, Gauss–Newton with step halving, from `e0`.
 
     The parameters are the centre and the quadratic form `(x − c)ᵀ M (x − c) = 1`, `M` scaled
     by the squared radius: unlike `(a, b, θ)` they are not degenerate for a circle, where θ is
-    undetermined and a step in it would be rejected (`_sampson_residuals`)."""
+    undetermined and a step in it would be rejected (`_sampson_residuals`). This runs some
+    150 times an image on a few hundred points: its scalars stay Python floats."""
     w = np.ones(len(pts)) if weights is None else weights
     sw = np.sqrt(w)
-    scale2 = max(e0[2], 1.0) ** 2
+    xy = np.ascontiguousarray(pts.T)
+    scale2 = max(float(e0[2]), 1.0) ** 2
     M0 = _ellipse_to_conic(e0)[:2, :2] * scale2
     p = np.array([e0[0], e0[1], M0[0, 0], M0[0, 1], M0[1, 1]], float)
-    r, J = _sampson_residuals(p, pts, sw, scale2, jacobian=True)
+    r, J = _sampson_residuals(p, xy, sw, scale2, jacobian=True)
+    rr = float(r @ r)
     for _ in range(iters):
-        JtJ = J.T @ J + 1e-12 * np.eye(5)
-        step = np.linalg.solve(JtJ + 1e-9 * np.diag(np.diag(JtJ)), -J.T @ r)
+        JtJ = J @ J.T
+        JtJ[_DIAGONAL] = (JtJ[_DIAGONAL] + 1e-12) * (1 + 1e-9)  # a trace of damping
+        step = np.linalg.solve(JtJ, -(J @ r))
         for halving in range(4):
             p_new = p + step
-            pd = p_new[2] > 0 and p_new[2] * p_new[4] > p_new[3] ** 2
-            # The first trial carries its Jacobian (most steps are taken whole): the next
-            # iteration's, without evaluating the residuals a second time.
-            trial = (_sampson_residuals(p_new, pts, sw, scale2, jacobian=halving == 0)
-                     if pd else None)  # fmt: skip
-            r_new, J_new = trial if halving == 0 and pd else (trial, None)
-            if pd and np.all(np.isfinite(r_new)) and r_new @ r_new <= r @ r:
-                break
+            m00, m01, m11 = float(p_new[2]), float(p_new[3]), float(p_new[4])
+            if m00 > 0 and m00 * m11 > m01 * m01:  # still an ellipse
+                # The first trial carries its Jacobian (most steps are taken whole): the next
+                # iteration's, without evaluating the residuals a second time.
+                if halving == 0:
+                    r_new, J_new = _sampson_residuals(p_new, xy, sw, scale2, jacobian=True)
+                else:
+                    r_new, J_new = _sampson_residuals(p_new, xy, sw, scale2), None
+                rr_new = float(r_new @ r_new)
+                if rr_new <= rr:  # False for NaN
+                    break
             step = 0.5 * step
         else:
             break
         p = p_new
-        if np.max(np.abs(step[:2])) < 1e-5 and np.max(np.abs(step[2:])) < 1e-8:
+        if max(abs(step[0]), abs(step[1])) < 1e-5 and np.max(np.abs(step[2:])) < 1e-8:
             break
-        if J_new is not None:
-            r, J = r_new, J_new
-        else:
-            r, J = _sampson_residuals(p, pts, sw, scale2, jacobian=True)
+        if J_new is None:
+            r_new, J_new = _sampson_residuals(p, xy, sw, scale2, jacobian=True)
+        r, J, rr = r_new, J_new, float(r_new @ r_new)
     A = np.array([[p[2], p[3]], [p[3], p[4]]]) / scale2
     b = -A @ p[:2]
     C = np.array([[A[0, 0], A[0, 1], b[0]], [A[1, 0], A[1, 1], b[1]],
@@ -240,29 +250,28 @@ def _fit_geometric(pts, e0, weights=None, iters=8):
     return e if e is not None else np.full(5, np.nan)
 
 
-_MINOR_COLUMNS = np.array([[j for j in range(6) if j != i] for i in range(6)])
-_MINOR_SIGNS = np.array([1.0, -1.0, 1.0, -1.0, 1.0, -1.0])
-
-
 def _conics_through_5(pts):
-    """Conics `(T, 3, 3)` through each set of 5 points `(T, 5, 2)` (SVD null vectors)."""
-    centre = pts.mean(axis=1, keepdims=True)
-    scale = np.sqrt(2) / (np.sqrt((((pts - centre) ** 2).sum(-1)).mean(axis=1)) + 1e-12)
-    q = (pts - centre) * scale[:, None, None]
-    x, y = q[..., 0], q[..., 1]
-    D = np.stack([x * x, x * y, y * y, x, y, np.ones_like(x)], -1)
-    # The null vector of each 5 × 6 system by cofactors: component i is (−1)^i times the
-    # determinant without column i (the SVD's null vector up to scale, at a third of its cost).
-    minors = np.moveaxis(D[:, :, _MINOR_COLUMNS], 2, 1)  # (T, 6, 5, 5)
-    a, b, c, d, e, f = np.moveaxis(np.linalg.det(minors) * _MINOR_SIGNS, -1, 0)
-    C = np.stack([np.stack([a, b / 2, d / 2], -1), np.stack([b / 2, c, e / 2], -1),
-                  np.stack([d / 2, e / 2, f], -1)], -2)  # fmt: skip
-    # Back to pixels: q = s (p − c), C_pix = Hᵀ C H.
-    H = np.zeros((len(pts), 3, 3))
-    H[:, 0, 0] = H[:, 1, 1] = scale
-    H[:, 0, 2], H[:, 1, 2] = -scale * centre[:, 0, 0], -scale * centre[:, 0, 1]
-    H[:, 2, 2] = 1
-    return np.einsum("tji,tjk,tkl->til", H, C, H)
+    """Conics `(T, 3, 3)` through each set of 5 points `(T, 5, 2)` (px).
+
+    Of the pencil of conics through the first four points, spanned by the line pairs
+    (p₁p₃, p₂p₄) and (p₁p₄, p₂p₃), the member through the fifth: `C = B(p₅) A − A(p₅) B`.
+    Where the points do not determine one ellipse (three on a line) it is a line pair or zero,
+    which `_is_ellipse_batch` rejects. The lines are formed about the points' centroid (for the
+    rounding), then moved to pixels."""
+    centre = pts.mean(axis=1)  # (T, 2)
+    x, y = np.moveaxis(pts - centre[:, None], -1, 0)  # (T, 5) each
+    cx, cy = centre[:, 0], centre[:, 1]
+
+    def line(i, j):  # p_i × p_j, homogeneous (x, y, 1), moved from the centroid to pixels
+        l0, l1, l2 = y[:, i] - y[:, j], x[:, j] - x[:, i], x[:, i] * y[:, j] - x[:, j] * y[:, i]
+        at5 = l0 * x[:, 4] + l1 * y[:, 4] + l2
+        return np.stack([l0, l1, l2 - l0 * cx - l1 * cy], -1), at5
+
+    (l13, a13), (l24, a24), (l14, a14), (l23, a23) = line(0, 2), line(1, 3), line(0, 3), line(1, 2)
+    pair_a = l13[:, :, None] * l24[:, None, :]
+    pair_b = l14[:, :, None] * l23[:, None, :]
+    C = (a14 * a23)[:, None, None] * pair_a - (a13 * a24)[:, None, None] * pair_b
+    return C + np.swapaxes(C, 1, 2)
 
 
 def _is_ellipse_batch(C):
@@ -624,8 +633,15 @@ def _profile_edges(grads, pts, nrm, half):
     n_s, n_w, n_j, _ = q.shape
     qm = np.ascontiguousarray(np.moveaxis(q, 2, 3).reshape(-1, n_j))  # (S W 4, J)
     ym = np.moveaxis(y, 1, 0).reshape(n_j, -1)  # (J, N C)
-    proj = (qm @ ym).reshape(n_s, n_w, 4, len(pts), -1)
-    energy = (proj * proj).sum(axis=(2, 4))  # (S, W, N)
+    proj = (qm @ ym).reshape(n_s * n_w, 4, len(pts), -1)
+    # The sums over the basis and the channels as sums of slices: numpy's reductions over
+    # short strided axes are several times slower.
+    p2 = proj * proj
+    e = p2[:, 0] + p2[:, 1] + p2[:, 2] + p2[:, 3]  # (S W, N, C)
+    energy = e[..., 0]
+    for k in range(1, e.shape[-1]):
+        energy = energy + e[..., k]
+    energy = energy.reshape(n_s, n_w, len(pts))
     cost = (y * y).sum(axis=(1, 2))[:, None, None] - np.moveaxis(energy, 2, 0)  # (N, S, W)
     best = cost.reshape(len(pts), -1).argmin(axis=1)
     si, wi = np.unravel_index(best, cost.shape[1:])
