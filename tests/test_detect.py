@@ -371,9 +371,19 @@ def test_ellipse_fit_helpers_against_numpy_and_finite_differences():
     for C in (np.diag([1.0, -1.0, 1.0]), np.diag([1.0, 1.0, 1.0]), np.full((3, 3), np.nan)):
         assert D._conic_to_ellipse(C) is None  # a hyperbola, an empty conic, garbage
 
-    for n in (1, 2, 9, 10, 101):
-        x = rng.normal(size=n)
+    for n in (1, 2, 9, 10, 101, 360, 1800):
+        x = rng.normal(size=n) * 10 ** rng.uniform(-3, 3)
         assert D._median(x) == np.median(x)
+        assert D._median(x.astype(np.float32), overwrite=True) == np.median(x.astype(np.float32))
+        for q in (1, 5, 30, 50, 95, 99):  # the same value as NumPy's, to the last bit
+            assert D._percentile(x, q) == np.percentile(x, q), (n, q)
+        if n >= 9:
+            windows = np.lib.stride_tricks.sliding_window_view(np.r_[x[-4:], x, x[:4]], 9)
+            assert np.array_equal(D._rolling_median(x, 9), np.median(windows, axis=1))
+    e = np.array([1310.0, 905.0, 48.0, 31.0, 0.7])  # the ellipse through 5 of its points
+    five = D._conics_through_5(D._ellipse_points(e, np.linspace(0, 5, 5))[0][None])[0]
+    got = D._conic_to_ellipse(five)
+    assert np.allclose(got[:4], e[:4], rtol=1e-9) and np.isclose(np.cos(2 * (got[4] - e[4])), 1)
     v = rng.normal(size=(40, 15))
     v[rng.random(v.shape) < 0.5] = np.nan
     v[3] = np.nan

@@ -346,8 +346,8 @@ def _remap_grid(pts):
 def _noise_level(gray):
     """Pixel noise standard deviation (Immerkær 1996: Laplacian-difference MAD estimator)."""
     k = np.array([[1, -2, 1], [-2, 4, -2], [1, -2, 1]], np.float32)
-    resp = cv2.filter2D(gray.astype(np.float32), -1, k)[1:-1, 1:-1]
-    return float(1.4826 * np.median(np.abs(resp)) / 6.0)
+    resp = np.abs(cv2.filter2D(gray.astype(np.float32), -1, k)[1:-1, 1:-1]).ravel()
+    return float(1.4826 * _median(resp, overwrite=True) / 6.0)
 
 
 def _profile_peaks(strength, aligned, offsets, threshold):
@@ -357,8 +357,9 @@ def _profile_peaks(strength, aligned, offsets, threshold):
     is_max = np.zeros_like(s, bool)
     is_max[:, 1:-1] = (s[:, 1:-1] >= s[:, :-2]) & (s[:, 1:-1] > s[:, 2:])
     valid = is_max & aligned & (s >= threshold)
-    left = np.roll(s, 1, axis=1)
-    right = np.roll(s, -1, axis=1)
+    left, right = np.empty_like(s), np.empty_like(s)  # np.roll's values (wrapping round)
+    left[:, 1:], left[:, 0] = s[:, :-1], s[:, -1]
+    right[:, :-1], right[:, -1] = s[:, 1:], s[:, 0]
     denom = left - 2 * s + right
     delta = np.where(denom < 0, 0.5 * (left - right) / np.where(denom < 0, denom, -1), 0.0)
     delta = np.clip(delta, -0.5, 0.5)
@@ -444,17 +445,33 @@ def _tukey(r, scale):
     return np.where(np.abs(u) < 1, (1 - u * u) ** 2, 0.0)
 
 
-def _median(x):
+def _median(x, overwrite=False):
     """`np.median` of a 1-D array of finite values (the same value, a tenth of the overhead on
-    the short arrays of the outline fits; NaN if empty)."""
+    the short arrays of the outline fits; NaN if empty); `overwrite`: partition `x` itself."""
     n = len(x)
     if n == 0:
         return np.nan
     k = n // 2
-    if n % 2:
-        return np.partition(x, k)[k]
-    part = np.partition(x, (k - 1, k))
-    return (part[k - 1] + part[k]) / 2
+    kth = k if n % 2 else (k - 1, k)
+    if overwrite:
+        x.partition(kth)
+        part = x
+    else:
+        part = np.partition(x, kth)
+    return part[k] if n % 2 else (part[k - 1] + part[k]) / 2
+
+
+def _percentile(x, q):
+    """`np.percentile(x, q)` of a 1-D array of finite values, `q` a percentage (the same value,
+    NumPy's linear interpolation and its rounding, by one partition)."""
+    n = len(x)
+    virtual = (n - 1) * (q / 100)  # NumPy's virtual index, as it rounds
+    lo = int(np.clip(np.floor(virtual), 0, n - 1))
+    hi = min(lo + 1, n - 1)
+    part = np.partition(x, (lo, hi))
+    a, b, t = part[lo], part[hi], virtual - np.floor(virtual)
+    diff = b - a
+    return b - diff * (1 - t) if t >= 0.5 else a + diff * t
 
 
 def _nanmedian_rows(v):
@@ -471,8 +488,8 @@ def _rolling_median(x, window, nan=False):
     """Median of each point's `window` (odd) neighbours along the (closed) outline (ignoring
     NaN if `nan`)."""
     half = window // 2
-    padded = np.concatenate([x[-half:], x, x[:half]])
-    view = np.lib.stride_tricks.sliding_window_view(padded, window)
+    index = np.arange(len(x))[:, None] + np.arange(-half, half + 1)
+    view = x[index % len(x)]  # (N, window)
     if nan:
         return _nanmedian_rows(view)
     return np.partition(view, half, axis=1)[:, half]  # np.median's value, less overhead
@@ -995,8 +1012,8 @@ def _ring_texture(grads, e, lo, hi):
         res = np.abs(b - A @ c)
         keep = res < 2.5 * _median(res)
     fit = A @ c
-    shading = float(np.percentile(fit, 95) - np.percentile(fit, 5))
-    return float(np.percentile(res, 30)), float(_median(b)), shading, _local_texture(
+    shading = float(_percentile(fit, 95) - _percentile(fit, 5))
+    return float(_percentile(res, 30)), float(_median(b)), shading, _local_texture(
         b_all, x_all, y_all, inside)
 
 
