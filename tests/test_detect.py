@@ -102,8 +102,8 @@ def test_distorted_render():
     assert len(found) == 2
     for pts, c, X in zip(found, conics, centres, strict=True):
         k_inv = np.linalg.inv(K)
-        und, _ = jaxcal.geometry.distortion.undistort(jnp.asarray(pts @ k_inv[:2, :2].T + k_inv[:2, 2]),
-                                              jnp.asarray(dist))  # fmt: skip
+        normalised = jnp.asarray(pts @ k_inv[:2, :2].T + k_inv[:2, 2])
+        und, _ = jaxcal.geometry.distortion.undistort(normalised, jnp.asarray(dist))
         und = np.asarray(und) @ K[:2, :2].T + K[:2, 2]
         fit, truth = _ellipse(jaxcal.fit_conic(jnp.asarray(und))), _ellipse(c)
         assert np.hypot(*(fit[:2] - truth[:2])) < 0.3

@@ -903,10 +903,11 @@ def _limb_beyond_terminator(grads, e, pts, w, params):
     silhouette candidate if it is at least `LIMB_RATIO` of the outline edge's strength.
     Candidates on arcs of consecutive normals (`min_arc` points and 6 % of the outline) at
     distances within 1 px of their running median move there, and the ellipse is refitted;
-    the move is kept if the refitted outline is larger and fits no worse (median residual under 1.2 × the old one + 0.03 px, the moved
-    arc's under twice + 0.1 px): the silhouette is the outermost contour. A cast shadow or a
-    texture edge beyond a true silhouette does not make a smooth arc on one ellipse with the
-    rest of the outline (on the generated scenes no centre got worse).
+    the move is kept if the refitted outline is larger and fits no worse (median residual
+    under 1.2 × the old one + 0.03 px, the moved arc's under twice + 0.1 px): the silhouette
+    is the outermost contour. A cast shadow or a texture edge beyond a true silhouette does
+    not make a smooth arc on one ellipse with the rest of the outline (on the generated
+    scenes no centre got worse).
     """
     C = _ellipse_to_conic(e)
     g = pts @ C[:2, :2].T + C[:2, 2]
