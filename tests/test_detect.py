@@ -375,6 +375,10 @@ def test_ellipse_fit_helpers_against_numpy_and_finite_differences():
         x = rng.normal(size=n) * 10 ** rng.uniform(-3, 3)
         assert D._median(x) == np.median(x)
         assert D._median(x.astype(np.float32), overwrite=True) == np.median(x.astype(np.float32))
+    unrepresentative = (np.arange(100_000) % (100_000 // 4096) != 0).astype(float)  # sample: 0s
+    for x in (rng.normal(size=300_001), rng.integers(0, 9, 200_000).astype(np.float32),
+              np.r_[np.zeros(150_000), rng.random(70_000)], unrepresentative):
+        assert D._median_large(x) == np.median(x)  # the bracket, ties, a bracket that misses
         for q in (1, 5, 30, 50, 95, 99):  # the same value as NumPy's, to the last bit
             assert D._percentile(x, q) == np.percentile(x, q), (n, q)
         if n >= 9:

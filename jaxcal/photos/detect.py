@@ -347,7 +347,7 @@ def _noise_level(gray):
     """Pixel noise standard deviation (Immerkær 1996: Laplacian-difference MAD estimator)."""
     k = np.array([[1, -2, 1], [-2, 4, -2], [1, -2, 1]], np.float32)
     resp = np.abs(cv2.filter2D(gray.astype(np.float32), -1, k)[1:-1, 1:-1]).ravel()
-    return float(1.4826 * _median(resp, overwrite=True) / 6.0)
+    return float(1.4826 * _median_large(resp) / 6.0)
 
 
 def _profile_peaks(strength, aligned, offsets, threshold):
@@ -459,6 +459,25 @@ def _median(x, overwrite=False):
     else:
         part = np.partition(x, kth)
     return part[k] if n % 2 else (part[k - 1] + part[k]) / 2
+
+
+def _median_large(x):
+    """`np.median` of a large 1-D array of finite values (the same value): the middle ranks
+    are bracketed by the 45th and 55th percentiles of a sample of ~4,000 values, and only the
+    values in the bracket are partitioned (a third of the time of partitioning them all on an
+    image's million values); where the bracket misses them, all are partitioned."""
+    n = len(x)
+    k = n // 2
+    ranks = (k,) if n % 2 else (k - 1, k)
+    if n >= 65536:
+        lo, hi = np.quantile(x[:: n // 4096], [0.45, 0.55])
+        below = np.count_nonzero(x < lo)
+        inside = x[(x >= lo) & (x <= hi)]
+        if below <= ranks[0] and ranks[-1] < below + len(inside):
+            inside.partition([r - below for r in ranks])
+            mid = [inside[r - below] for r in ranks]
+            return mid[0] if n % 2 else (mid[0] + mid[1]) / 2
+    return _median(x)
 
 
 def _percentile(x, q):
