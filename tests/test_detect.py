@@ -374,16 +374,17 @@ def test_ellipse_fit_helpers_against_numpy_and_finite_differences():
     for n in (1, 2, 9, 10, 101, 360, 1800):
         x = rng.normal(size=n) * 10 ** rng.uniform(-3, 3)
         assert D._median(x) == np.median(x)
-        assert D._median(x.astype(np.float32), overwrite=True) == np.median(x.astype(np.float32))
-    unrepresentative = (np.arange(100_000) % (100_000 // 4096) != 0).astype(float)  # sample: 0s
-    for x in (rng.normal(size=300_001), rng.integers(0, 9, 200_000).astype(np.float32),
-              np.r_[np.zeros(150_000), rng.random(70_000)], unrepresentative):
-        assert D._median_large(x) == np.median(x)  # the bracket, ties, a bracket that misses
+        assert D._median(x.astype(np.float32)) == np.median(x.astype(np.float32))
         for q in (1, 5, 30, 50, 95, 99):  # the same value as NumPy's, to the last bit
             assert D._percentile(x, q) == np.percentile(x, q), (n, q)
         if n >= 9:
             windows = np.lib.stride_tricks.sliding_window_view(np.r_[x[-4:], x, x[:4]], 9)
             assert np.array_equal(D._rolling_median(x, 9), np.median(windows, axis=1))
+    unrepresentative = (np.arange(100_000) % (100_000 // 4096) != 0).astype(float)  # sample: 0s
+    for x in (rng.normal(size=300_001), rng.integers(0, 9, 200_000).astype(np.float32),
+              np.r_[np.zeros(150_000), rng.random(70_000)], unrepresentative):
+        assert D._median_large(x) == np.median(x)  # the bracket, ties, a bracket that misses
+        assert D._percentile(x, 30) == np.percentile(x, 30)
     e = np.array([1310.0, 905.0, 48.0, 31.0, 0.7])  # the ellipse through 5 of its points
     five = D._conics_through_5(D._ellipse_points(e, np.linspace(0, 5, 5))[0][None])[0]
     got = D._conic_to_ellipse(five)

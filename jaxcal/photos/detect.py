@@ -1,7 +1,7 @@
 """Sphere outlines in photographs: proposals, robust ellipse fits, sub-pixel silhouette edges.
 
-NumPy and OpenCV, not jitted: one image at a time, 1.5–1.7 s wall (2.6–2.8 s of CPU on two
-OpenCV threads) for a 1280 × 1024 photo of one ball on the 2-core machine the tests run on.
+NumPy and OpenCV, not jitted: one image at a time, about 0.5 CPU-seconds a megapixel on one
+thread over the generated images of `benchmarks/detect.py` (the 2-core machine the tests run on).
 
 1. **Gradients**: each colour channel is smoothed by a Gaussian of `sigma` pixels and
    differentiated (Scharr); a point's edge strength along a direction `n` is
@@ -33,8 +33,8 @@ OpenCV threads) for a 1280 × 1024 photo of one ball on the 2-core machine the t
    edge of the opposite polarity (or a separate one of the same polarity: a limb between the
    lit side's and the wall's brightness) lies outside the outline, the points move out to it,
    and the refitted ellipse is kept if it fits as well and is larger
-   (`_limb_beyond_terminator`). An
-   outline that fails verification is moved out the same way and verified again.
+   (`_limb_beyond_terminator`). An outline that fails verification is moved out the same way
+   and verified again.
 
 Pixels follow OpenCV: x right, y down, origin at the centre of the top-left pixel.
 """
@@ -239,9 +239,9 @@ def _fit_geometric(pts, e0, weights=None, iters=8):
         p = p_new
         if max(abs(step[0]), abs(step[1])) < 1e-5 and np.max(np.abs(step[2:])) < 1e-8:
             break
-        if J_new is None:
+        if J_new is None:  # a halved step: its Jacobian (the residuals are those tried)
             r_new, J_new = _sampson_residuals(p, xy, sw, scale2, jacobian=True)
-        r, J, rr = r_new, J_new, float(r_new @ r_new)
+        r, J, rr = r_new, J_new, rr_new
     A = np.array([[p[2], p[3]], [p[3], p[4]]]) / scale2
     b = -A @ p[:2]
     C = np.array([[A[0, 0], A[0, 1], b[0]], [A[1, 0], A[1, 1], b[1]],
@@ -445,19 +445,14 @@ def _tukey(r, scale):
     return np.where(np.abs(u) < 1, (1 - u * u) ** 2, 0.0)
 
 
-def _median(x, overwrite=False):
+def _median(x):
     """`np.median` of a 1-D array of finite values (the same value, a tenth of the overhead on
-    the short arrays of the outline fits; NaN if empty); `overwrite`: partition `x` itself."""
+    the short arrays of the outline fits; NaN if empty)."""
     n = len(x)
     if n == 0:
         return np.nan
     k = n // 2
-    kth = k if n % 2 else (k - 1, k)
-    if overwrite:
-        x.partition(kth)
-        part = x
-    else:
-        part = np.partition(x, kth)
+    part = np.partition(x, k if n % 2 else (k - 1, k))
     return part[k] if n % 2 else (part[k - 1] + part[k]) / 2
 
 
