@@ -294,6 +294,27 @@ def test_unlit_limb_against_a_brighter_background(monkeypatch):
     assert np.sum(plain["errors"][:, 0] > 1.0) == 2, plain["errors"]
 
 
+def test_bright_balls_falloff_at_the_lit_limb(monkeypatch):
+    """Small balls brighter than the wall under front light (scenes 393 and 450: 10–20 px,
+    up to 105 grey levels brighter): their brightness falls steeply over the last pixels
+    before the limb, with the step to the wall, and the step model alone put four of their
+    centres 0.4–0.8 px off. With the limb's falloff (`_limb_shading_correct`) every found
+    ball's centre is within 0.2 px (0.16 at most), and the same balls are found."""
+    import jaxcal
+    from jaxcal.photos import detect
+
+    for i in (393, 450):
+        s = scenes.make_scene(i, scenes.STYLES[i % len(scenes.STYLES)])
+        with_falloff = _ball_errors(s, jaxcal.detect_spheres(s.image))
+        with monkeypatch.context() as m:
+            m.setattr(detect, "_limb_shading_correct", lambda grads, fit, params: fit)
+            without = _ball_errors(s, jaxcal.detect_spheres(s.image))
+        assert [e is None for e in with_falloff] == [e is None for e in without]
+        found = [e for e in with_falloff if e is not None]
+        assert len(found) >= 15 and max(found) < 0.2, (i, with_falloff)
+        assert sum(e is not None and e > 0.4 for e in without) >= 2, (i, without)
+
+
 def _ball_errors(s, outlines):
     """Centre error (px) of every ball with ≥ 60 % of its outline visible, None where missed."""
     res = scenes.evaluate(s, outlines)

@@ -89,6 +89,11 @@ EARLY_COVERAGE_SHARE = 0.8
 # centre more than 0.15 px worse.
 LIMB_RATIO = 0.25
 LIMB_REACH = 0.5
+# A ball brighter than its background falls off toward its lit limb (`_limb_shading_offsets`):
+# the final outlines' points on a lit arc move to the step under that falloff by up to this
+# (measured on the generated scenes: 0.2–1.2 px inward before, the steps within 1 px).
+LIMB_SHADING_MOVE_PX = 1.5
+LIMB_SHADING_POINTS = 200  # normals fitted on an outline, at most about
 # An outline wholly inside a larger one is a nearer sphere in front of it, not the edge of a
 # highlight or of the shading, if it fits its ellipse like a silhouette: a systematic residual
 # under `ENCLOSED_BIAS_PX`, or under `ENCLOSED_COMPLETE_BIAS_PX` with at least
@@ -628,17 +633,30 @@ def _step_bases(offsets, centres, widths):
     """Orthonormal bases `(S, W, J, 4)` of the blurred-step model along a profile sampled at
     `offsets` `(J,)`: `(1 − Φ)(l₀ + l₁ s) + Φ (r₀ + r₁ s)`, `Φ = Φ((s − s₀) / w)`, for each
     step position `s₀` in `centres` `(S,)` and blur `w` in `widths` `(W,)`."""
+    q, _ = np.linalg.qr(np.stack(_step_columns(offsets, centres, widths), -1))
+    return q
+
+
+def _step_columns(offsets, centres, widths):
+    """The four columns `(S, W, J)` of `_step_bases`' model, before orthonormalisation."""
     from math import erf
 
     z = (offsets[None, None] - centres[:, None, None]) / widths[None, :, None]
     phi = 0.5 * (1 + np.vectorize(erf)(z / np.sqrt(2)))
     s = offsets[None, None] / max(offsets[-1], 1e-9)
-    X = np.stack([1 - phi, (1 - phi) * s, phi, phi * s], -1)
-    q, _ = np.linalg.qr(X)
-    return q
+    return [1 - phi, (1 - phi) * s, phi, phi * s]
 
 
 _STEP_CACHE = {}
+
+
+def _step_grid(half):
+    """The step fits' samples along a normal (every 0.5 px within ±`half`), step positions
+    (every 0.1 px within ±1.5 px) and blurs (px)."""
+    offsets = np.arange(-half, half + 1e-9, 0.5)
+    centres = np.arange(-1.5, 1.5 + 1e-9, 0.1)
+    widths = np.array([0.5, 0.75, 1.1, 1.6, 2.3])
+    return offsets, centres, widths
 
 
 def _profile_edges(grads, pts, nrm, half):
@@ -651,10 +669,7 @@ def _profile_edges(grads, pts, nrm, half):
     blur. Returns `(offsets (N,), ok (N,))`: the step positions along the normals (px) and
     whether the fit is inside the window with a clear minimum.
     """
-    step = 0.5
-    offsets = np.arange(-half, half + 1e-9, step)
-    centres = np.arange(-1.5, 1.5 + 1e-9, 0.1)
-    widths = np.array([0.5, 0.75, 1.1, 1.6, 2.3])
+    offsets, centres, widths = _step_grid(half)
     key = (len(offsets), half)
     if key not in _STEP_CACHE:
         _STEP_CACHE[key] = _step_bases(offsets, centres, widths)
@@ -674,9 +689,16 @@ def _profile_edges(grads, pts, nrm, half):
         energy = energy + e[..., k]
     energy = energy.reshape(n_s, n_w, len(pts))
     cost = (y * y).sum(axis=(1, 2))[:, None, None] - np.moveaxis(energy, 2, 0)  # (N, S, W)
-    best = cost.reshape(len(pts), -1).argmin(axis=1)
-    si, wi = np.unravel_index(best, cost.shape[1:])
-    rows = np.arange(len(pts))
+    return _best_steps(cost, centres)
+
+
+def _best_steps(cost, centres):
+    """The step position of least cost `(N, S, W)` on each normal (over the positions
+    `centres` `(S,)` and the blurs), refined by a parabola through its neighbours at the best
+    blur: `(offsets (N,), inner (N,))`, inner where the minimum is not at an end."""
+    n = cost.shape[0]
+    si, wi = np.unravel_index(cost.reshape(n, -1).argmin(axis=1), cost.shape[1:])
+    rows = np.arange(n)
     c = cost[rows, :, wi]  # (N, S) at the best blur
     inner = (si > 0) & (si < len(centres) - 1)
     l, m, r = (c[rows, np.clip(si + d, 0, len(centres) - 1)] for d in (-1, 0, 1))
@@ -684,6 +706,140 @@ def _profile_edges(grads, pts, nrm, half):
     delta = np.where(inner & (den > 0), 0.5 * (l - r) / np.where(den > 0, den, 1), 0.0)
     off = centres[si] + np.clip(delta, -0.5, 0.5) * (centres[1] - centres[0])
     return off, inner
+
+
+def _limb_bases(offsets, centres, widths):
+    """`_step_bases` with a fifth column, the falloff of a lit limb: the Gaussian-blurred
+    `√max(s₀ − s, 0)` (px^½) inside the step. Returns `(q, r55)`: orthonormal bases
+    `(S, W, J, 5)` (the fifth column's sign such that R₅₅ > 0) and R₅₅ `(S, W)`, so that the
+    falloff's coefficient in the model is `q₅ · y / R₅₅`."""
+    columns = _step_columns(offsets, centres, widths)
+    fine = np.linspace(offsets[0] - 8.0, offsets[-1] + 8.0, 4001)  # px, for the blur
+    falloff = np.empty(columns[0].shape)
+    for a, c in enumerate(centres):
+        root = np.sqrt(np.maximum(c - fine, 0.0))
+        for b, w in enumerate(widths):
+            k = np.exp(-0.5 * ((offsets[:, None] - fine[None]) / w) ** 2)
+            falloff[a, b] = (k @ root) / k.sum(axis=1)
+    q, r = np.linalg.qr(np.stack([*columns, falloff], -1))
+    sign = np.sign(r[..., 4, 4])
+    q[..., 4] *= sign[..., None]
+    return q, r[..., 4, 4] * sign
+
+
+_LIMB_CACHE = {}
+
+
+def _limb_shading_offsets(grads, pts, nrm, half):
+    """Step positions along the outward normals `nrm` `(N, 2)` through `pts` `(N, 2)` where a
+    ball brighter than its background falls off toward its lit limb.
+
+    Near the limb of a matte ball lit by a distant light, `n·l` grows with the distance `d`
+    inside the silhouette as `l_z √(2 d / R)`: the brightness falls steeply over the last
+    pixels, with the step to a darker background, and pulls the gradient maximum and the
+    linear-sided step fit (`_profile_edges`) inward (0.2–0.8 px on the generated scenes). The
+    model here adds `B √(s₀ − s)` inside the blurred step, with one amplitude `B` per channel
+    for the whole outline (it is the albedo times `l_z`), on the normals whose inside is
+    brighter than their outside and whose cost it lowers. `B` is the median of the normals'
+    own free amplitudes (at each normal's best step), first over the better half of them,
+    then over those that take it. With orthonormal bases, the cost at a fixed `B` is the free
+    five-column cost plus `Σ_c (p₅c − B_c R₅₅)²`, `p₅ = q₅ · y`.
+
+    **Returns:**
+
+    `(offsets (N,), ok (N,), lit (N,))`: the step positions along the normals (px), whether
+    the fit is inside the window, and whether the normal took the falloff.
+    """
+    offsets, centres, widths = _step_grid(half)
+    key = (len(offsets), half)
+    if key not in _LIMB_CACHE:
+        _LIMB_CACHE[key] = _limb_bases(offsets, centres, widths)
+    q, r55 = _LIMB_CACHE[key]
+    n_s, n_w, n_j, n_k = q.shape
+    n = len(pts)
+    rows = np.arange(n)
+    y = grads.values(pts[:, None] + offsets[None, :, None] * nrm[:, None])  # (N, J, C)
+    y = y - y.mean(axis=1, keepdims=True)
+    # Against the step (a ball darker than its background) the falloff only sharpens it.
+    half_j = n_j // 2
+    brighter = (y[:, :half_j].mean(axis=1) - y[:, -half_j:].mean(axis=1)).sum(axis=1) > 0
+    lit = np.zeros(n, bool)
+    if brighter.sum() < 8:
+        return np.zeros(n), lit, lit
+    qm = np.ascontiguousarray(np.moveaxis(q, 2, 3).reshape(-1, n_j))  # (S W 5, J)
+    ym = np.moveaxis(y, 1, 0).reshape(n_j, -1)  # (J, N C)
+    proj = (qm @ ym).reshape(n_s * n_w, n_k, n, -1)  # (S W, 5, N, C)
+    # Sums over the short basis and channel axes as sums of slices (numpy's reductions over
+    # them are several times slower).
+    p2 = proj * proj
+    e4 = p2[:, 0] + p2[:, 1] + p2[:, 2] + p2[:, 3]  # (S W, N, C)
+    energy, p5sq = e4[..., 0], p2[:, 4, :, 0]
+    for k in range(1, y.shape[2]):
+        energy, p5sq = energy + e4[..., k], p5sq + p2[:, 4, :, k]
+    p5 = proj[:, 4]  # (S W, N, C)
+    free = (y * y).sum(axis=(1, 2))[None] - energy  # (S W, N): the four-column cost
+    cost5 = free - p5sq
+    r = r55.reshape(-1)[:, None]  # (S W, 1)
+    best = cost5.argmin(axis=0)
+    beta = p5[best, rows] / r[best]  # (N, C): each normal's own amplitude
+    gain = p5sq[best, rows]
+    pick = brighter & (gain >= np.percentile(gain[brighter], 50))
+    least = free.min(axis=0)
+    for _ in range(3):
+        amplitude = np.median(beta[pick], axis=0)  # (C,)
+        # cost5 + Σ_c (p5_c − B_c R55)², expanded.
+        fixed = free - 2 * r * (p5 @ amplitude) + r * r * float(amplitude @ amplitude)
+        lit = brighter & (fixed.min(axis=0) < least)
+        if lit.sum() < 8:
+            break
+        pick = lit
+    cost = np.where(lit[None], fixed, free)
+    off, inner = _best_steps(np.moveaxis(cost.reshape(n_s, n_w, n), 2, 0), centres)
+    return off, inner, lit
+
+
+def _limb_shading_correct(grads, fit, params):
+    """Verified outline `fit` with the points on its lit limb moved to the step positions
+    under the limb's falloff (`_limb_shading_offsets`; running median along the outline, at
+    most `LIMB_SHADING_MOVE_PX`) and the ellipse refitted; `fit` itself where too few points
+    take the falloff or the refitted ellipse is implausible.
+
+    Applied to the final outlines only, after every choice between outlines of one ball:
+    those choices weigh the outlines' systematic residuals, which the moved points change.
+    """
+    e, pts = fit["ellipse"], np.asarray(fit["points"], float)
+    if len(pts) < 16:
+        return fit
+    C = _ellipse_to_conic(e)
+    g = pts @ C[:2, :2].T + C[:2, 2]
+    nrm = g / np.linalg.norm(g, axis=1, keepdims=True)
+    nrm *= np.where(np.sum(nrm * (pts - e[:2]), axis=1) < 0, -1.0, 1.0)[:, None]  # outward
+    # A long outline is fitted at every k-th point and the correction, smooth along it,
+    # interpolated between them (the cost grows with the points: 5 ms for 80).
+    every = max(1, len(pts) // LIMB_SHADING_POINTS)
+    sub = np.arange(0, len(pts), every)
+    off, ok, lit = _limb_shading_offsets(grads, pts[sub], nrm[sub], params["profile_half"])
+    use = lit & ok & (np.abs(off) < LIMB_SHADING_MOVE_PX)
+    if use.sum() < 8:
+        return fit
+    window = max(9, int(np.clip(0.1 * len(pts), 9, 61)) // every) | 1
+    corr = _rolling_median(np.where(use, off, np.nan), window, nan=True)
+    # Moved where most of the window took the falloff: a lit arc, not a stray normal.
+    share = _rolling_median(lit.astype(float), window)
+    corr = np.where(np.isfinite(corr) & (share > 0.5), corr, 0.0)
+    if every > 1:
+        corr = np.interp(np.arange(len(pts)), sub, corr, period=len(pts))
+    moved = pts + corr[:, None] * nrm
+    e_new = e
+    for _ in range(2):
+        w, noise = _local_weights(_sampson(_ellipse_to_conic(e_new), moved), 1.0)
+        if (w > 0).sum() < 8:
+            return fit
+        e_new = _fit_geometric(moved, e_new, w, iters=4)
+    if not np.all(np.isfinite(e_new)) or not _plausible(e_new, params):
+        return fit
+    close = np.abs(_sampson(_ellipse_to_conic(e_new), moved)) < max(0.3, 4.0 * noise)
+    return dict(fit, ellipse=e_new, points=moved[(w > 0) & close])
 
 
 def _is_found(circle, found):
@@ -1428,6 +1584,7 @@ def detect_spheres(
             if added < CROWD_YIELD:
                 break  # not a crowd: the band's weaker circles are not tried
     found = _drop_nested(found, rejected)
+    found = [_limb_shading_correct(grads, f, params) for f in found]
     if max_spheres is not None:
         # The best supported: the most silhouette (edge points, i.e. arc length in pixels).
         found = sorted(found, key=lambda f: -len(f["points"]))[: int(max_spheres)]
