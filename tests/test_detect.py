@@ -395,3 +395,68 @@ def test_ellipse_fit_helpers_against_numpy_and_finite_differences():
     with np.errstate(all="ignore"), pytest.warns(RuntimeWarning):
         want = np.nanmedian(v, axis=1)
     assert np.array_equal(D._nanmedian_rows(v), want, equal_nan=True)
+
+
+class _Profile:
+    """Image values of a 1-D brightness profile `f(x)` (grey), for the edge-profile fits."""
+
+    def __init__(self, f):
+        self.f = f
+
+    def values(self, pts):
+        return self.f(pts[..., 0])[..., None]
+
+
+def _lambert_limb(radius, blur, ambient=70.0, gain=160.0, wall=40.0):
+    """The brightness across the limb (at x = 0, inside at x < 0) of a front-lit Lambert ball of
+    `radius` px on a darker wall, `ambient + gain n_z`, integrated over a 1 px pixel and
+    blurred by a Gaussian of `blur` px, as `f(x)`."""
+    fine = np.linspace(-15, 15, 6_001)
+    dx = fine[1] - fine[0]
+    d = -fine  # distance inside the silhouette
+    nz = np.sqrt(np.clip(2 * d / radius - (d / radius) ** 2, 0, 1))
+    profile = np.where(d > 0, ambient + gain * nz, wall)
+    pixel = np.ones(int(round(1 / dx)))
+    kernel = np.exp(-0.5 * (np.arange(-4, 4 + dx / 2, dx) / blur) ** 2)
+    profile = np.convolve(np.convolve(profile, pixel / pixel.sum(), "same"),
+                          kernel / kernel.sum(), "same")  # fmt: skip
+    return lambda x: np.interp(x, fine, profile)
+
+
+def test_lit_limb_falloff_model():
+    """The step model with the lit limb's falloff (`_limb_bases`, `_limb_shading_offsets`):
+    the falloff's coefficient is `q₅ · y / R₅₅` (against NumPy's least squares on the raw
+    columns), and on the exact profile of a front-lit Lambert ball's limb (a 1 px pixel, a
+    0.75 px Gaussian blur, noise) the step lies +0.02 px off the silhouette at a radius of
+    15 px, where the linear-sided step (`_profile_edges`) is 0.14 px inside, +0.06 against
+    −0.08 at 30 px, +0.11 against −0.04 at 60 px (the falloff is weaker on a larger ball and
+    taken normal by normal, where the noise favours it; the blur's shape is not the model's
+    Gaussian)."""
+    from jaxcal.photos import detect as D
+
+    rng = np.random.default_rng(7)
+    offsets, centres, widths = D._step_grid(4.0)
+    q, r55 = D._limb_bases(offsets, centres, widths)
+    for a, b in ((3, 1), (17, 2), (25, 4)):
+        # The raw columns: the four step columns and the blurred √ computed here.
+        fine = np.linspace(-20, 20, 40_001)
+        root = np.sqrt(np.maximum(centres[a] - fine, 0.0))
+        k = np.exp(-0.5 * ((offsets[:, None] - fine[None]) / widths[b]) ** 2)
+        X = np.stack([c[a, b] for c in D._step_columns(offsets, centres, widths)]
+                     + [(k @ root) / k.sum(axis=1)], -1)  # fmt: skip
+        y = X @ rng.normal(size=5) * 10
+        beta = np.linalg.lstsq(X, y, rcond=None)[0]
+        assert np.isclose(q[a, b, :, 4] @ y / r55[a, b], beta[4], rtol=1e-3, atol=1e-3)
+    for radius in (15, 30, 60):
+        f = _lambert_limb(radius, blur=0.75)
+        n = 300
+        true = rng.uniform(-0.5, 0.5, n)  # the silhouette's offset along each normal
+        pts, nrm = np.stack([-true, np.zeros(n)], 1), np.tile([1.0, 0.0], (n, 1))
+        grads = _Profile(lambda x, f=f: f(x) + rng.normal(0, 1.0, x.shape))
+        off, ok, lit = D._limb_shading_offsets(grads, pts, nrm, 4.0)
+        plain, _ = D._profile_edges(grads, pts, nrm, 4.0)
+        bias, plain_bias = np.median(off[lit] - true[lit]), np.median(plain - true)
+        assert ok.mean() > 0.9 and lit.mean() > 0.3, radius
+        assert abs(bias) < (0.05 if radius < 30 else 0.12), (radius, bias)
+        if radius < 60:
+            assert plain_bias < -0.07 and abs(bias) < abs(plain_bias), (radius, plain_bias)

@@ -35,6 +35,11 @@ thread over the generated images of `benchmarks/detect.py` (the 2-core machine t
    and the refitted ellipse is kept if it fits as well and is larger
    (`_limb_beyond_terminator`). An outline that fails verification is moved out the same way
    and verified again.
+8. **Lit limb**: a matte ball brighter than its background falls off steeply toward its lit
+   limb (`n·l` grows like `√d` with the distance inside), with the step, and the step fit of 6
+   sits 0.2–1.5 px inside. The final outlines under `LIMB_SHADING_MAX_PX` are fitted once
+   more with that falloff inside the step, one amplitude per channel for the whole outline,
+   and the points of the arcs it fits move (`_limb_shading_correct`).
 
 Pixels follow OpenCV: x right, y down, origin at the centre of the top-left pixel.
 """
@@ -93,7 +98,17 @@ LIMB_REACH = 0.5
 # the final outlines' points on a lit arc move to the step under that falloff by up to this
 # (measured on the generated scenes: 0.2–1.2 px inward before, the steps within 1 px).
 LIMB_SHADING_MOVE_PX = 1.5
-LIMB_SHADING_POINTS = 200  # normals fitted on an outline, at most about
+LIMB_SHADING_POINTS = 128  # normals fitted on an outline, at most about
+# ... and the outline is left as it is unless its lit arcs move by this much (median): on ideal
+# Lambert balls over 60 px the plain step is within 0.05 px and the falloff's own error
+# (a weak falloff taken normal by normal, the blur's shape) about +0.1 px.
+LIMB_SHADING_LEAST_PX = 0.15
+# Only outlines whose semi-minor axis is under this (px) are corrected: on ideal Lambert balls
+# (no roughness) the step with the falloff is 0.02 px off at 15 px, where the plain step is
+# 0.14 px inside, but +0.06–0.12 px at 30–100 px, where the plain step is within 0.08 px, and
+# on the demo video's balls it moved fx by +1.7 %; the generated scenes' rough balls gain at
+# every size (p95 0.218 → 0.185 px with no limit, → 0.203 with this one).
+LIMB_SHADING_MAX_PX = 20.0
 # An outline wholly inside a larger one is a nearer sphere in front of it, not the edge of a
 # highlight or of the shading, if it fits its ellipse like a silhouette: a systematic residual
 # under `ENCLOSED_BIAS_PX`, or under `ENCLOSED_COMPLETE_BIAS_PX` with at least
@@ -805,10 +820,12 @@ def _limb_shading_correct(grads, fit, params):
     take the falloff or the refitted ellipse is implausible.
 
     Applied to the final outlines only, after every choice between outlines of one ball:
-    those choices weigh the outlines' systematic residuals, which the moved points change.
+    those choices weigh the outlines' systematic residuals, which the moved points change;
+    and only to outlines under `LIMB_SHADING_MAX_PX` whose lit arcs move by at least
+    `LIMB_SHADING_LEAST_PX` (median).
     """
     e, pts = fit["ellipse"], np.asarray(fit["points"], float)
-    if len(pts) < 16:
+    if len(pts) < 16 or e[3] >= LIMB_SHADING_MAX_PX:
         return fit
     C = _ellipse_to_conic(e)
     g = pts @ C[:2, :2].T + C[:2, 2]
@@ -827,6 +844,9 @@ def _limb_shading_correct(grads, fit, params):
     # Moved where most of the window took the falloff: a lit arc, not a stray normal.
     share = _rolling_median(lit.astype(float), window)
     corr = np.where(np.isfinite(corr) & (share > 0.5), corr, 0.0)
+    moving = corr != 0
+    if not moving.any() or abs(_median(corr[moving])) < LIMB_SHADING_LEAST_PX:
+        return fit
     if every > 1:
         corr = np.interp(np.arange(len(pts)), sub, corr, period=len(pts))
     moved = pts + corr[:, None] * nrm
