@@ -813,6 +813,15 @@ def _limb_shading_offsets(grads, pts, nrm, half):
     return off, inner, lit
 
 
+def _outward_normals(e, pts):
+    """Unit normals `(N, 2)` of ellipse `e` at points `pts` `(N, 2)` on or near it (the conic's
+    gradient), pointing away from its centre."""
+    C = _ellipse_to_conic(e)
+    g = pts @ C[:2, :2].T + C[:2, 2]
+    nrm = g / np.linalg.norm(g, axis=1, keepdims=True)
+    return nrm * np.where(np.sum(nrm * (pts - e[:2]), axis=1) < 0, -1.0, 1.0)[:, None]
+
+
 def _limb_shading_correct(grads, fit, params):
     """Verified outline `fit` with the points on its lit limb moved to the step positions
     under the limb's falloff (`_limb_shading_offsets`; running median along the outline, at
@@ -827,10 +836,7 @@ def _limb_shading_correct(grads, fit, params):
     e, pts = fit["ellipse"], np.asarray(fit["points"], float)
     if len(pts) < 16 or e[3] >= LIMB_SHADING_MAX_PX:
         return fit
-    C = _ellipse_to_conic(e)
-    g = pts @ C[:2, :2].T + C[:2, 2]
-    nrm = g / np.linalg.norm(g, axis=1, keepdims=True)
-    nrm *= np.where(np.sum(nrm * (pts - e[:2]), axis=1) < 0, -1.0, 1.0)[:, None]  # outward
+    nrm = _outward_normals(e, pts)
     # A long outline is fitted at every k-th point and the correction, smooth along it,
     # interpolated between them (the cost grows with the points: 5 ms for 80).
     every = max(1, len(pts) // LIMB_SHADING_POINTS)
@@ -1100,9 +1106,7 @@ def _limb_beyond_terminator(grads, e, pts, w, params):
     scenes no centre got worse).
     """
     C = _ellipse_to_conic(e)
-    g = pts @ C[:2, :2].T + C[:2, 2]
-    nrm = g / np.linalg.norm(g, axis=1, keepdims=True)
-    nrm *= np.where(np.sum(nrm * (pts - e[:2]), axis=1) < 0, -1.0, 1.0)[:, None]  # outward
+    nrm = _outward_normals(e, pts)
     step = 0.5
     reach = float(np.clip(LIMB_REACH * e[3], 3.0, 15.0)) + 2.0
     offsets = np.arange(-3.0, reach + 1e-9, step)
